@@ -1,0 +1,28 @@
+# Set-up is implicit: every target creates .venv and installs the project when missing.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: run test bench lint clean
+
+$(STAMP): pyproject.toml
+	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q -e '.[test]'
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/gpht compare --config missions/paper.toml --seeds 20 --out runs/compare
+
+test: $(STAMP)
+	$(BIN)/ruff check planner vehicle_io sim_stub tests bench
+	$(BIN)/pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python -m bench
+
+lint: $(STAMP)
+	$(BIN)/ruff check planner vehicle_io sim_stub tests bench
+
+clean:
+	rm -rf $(VENV) runs

@@ -1,0 +1,314 @@
+"""Scenario files (TOML): loading, validation and defaults.
+
+A scenario is one TOML file; every table and key is listed in `SCHEMA` with its type,
+its allowed range and its default. Anything else is an error. Errors are raised as
+`ScenarioError`, whose message names the key (`gp.beta: must be > 0, got -1`), so the CLI
+can print one line and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim_stub.fields import FIELD_KINDS
+
+METHODS = ("gp", "gpht", "safe")
+SHARING_MODES = ("none", "average", "data")
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be used; the message names the offending key."""
+
+
+def _num(lo: float | None = None, hi: float | None = None, strict_lo: bool = False):
+    def check(key: str, v: Any) -> float:
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise ScenarioError(f"{key}: expected a number, got {v!r}")
+        v = float(v)
+        if not math.isfinite(v):
+            raise ScenarioError(f"{key}: must be finite, got {v}")
+        if lo is not None and (v <= lo if strict_lo else v < lo):
+            raise ScenarioError(f"{key}: must be {'>' if strict_lo else '>='} {lo:g}, got {v:g}")
+        if hi is not None and v > hi:
+            raise ScenarioError(f"{key}: must be <= {hi:g}, got {v:g}")
+        return v
+
+    return check
+
+
+def _int(lo: int | None = None, hi: int | None = None):
+    def check(key: str, v: Any) -> int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ScenarioError(f"{key}: expected an integer, got {v!r}")
+        if lo is not None and v < lo:
+            raise ScenarioError(f"{key}: must be >= {lo}, got {v}")
+        if hi is not None and v > hi:
+            raise ScenarioError(f"{key}: must be <= {hi}, got {v}")
+        return v
+
+    return check
+
+
+def _choice(options: tuple[str, ...]):
+    def check(key: str, v: Any) -> str:
+        if v not in options:
+            raise ScenarioError(f"{key}: unknown value {v!r} (expected one of {', '.join(options)})")
+        return v
+
+    return check
+
+
+def _str(key: str, v: Any) -> str:
+    if not isinstance(v, str) or not v:
+        raise ScenarioError(f"{key}: expected a non-empty string, got {v!r}")
+    return v
+
+
+def _pair(check_item: Callable[[str, Any], float]):
+    def check(key: str, v: Any) -> tuple[float, float]:
+        if not isinstance(v, list) or len(v) != 2:
+            raise ScenarioError(f"{key}: expected a list of two numbers, got {v!r}")
+        return (check_item(f"{key}[0]", v[0]), check_item(f"{key}[1]", v[1]))
+
+    return check
+
+
+def _triple(key: str, v: Any) -> tuple[float, float, float]:
+    if not isinstance(v, list) or len(v) != 3:
+        raise ScenarioError(f"{key}: expected [lat, lon, alt], got {v!r}")
+    lat = _num(-90, 90)(f"{key}[0]", v[0])
+    lon = _num(-180, 180)(f"{key}[1]", v[1])
+    alt = _num(-500, 9000)(f"{key}[2]", v[2])
+    return (lat, lon, alt)
+
+
+def _points(key: str, v: Any) -> list[tuple[float, float]]:
+    if not isinstance(v, list):
+        raise ScenarioError(f"{key}: expected a list of [x, y] points, got {v!r}")
+    return [_pair(_num())(f"{key}[{i}]", p) for i, p in enumerate(v)]
+
+
+def _sources(key: str, v: Any) -> list[dict[str, float]]:
+    if not isinstance(v, list) or not v:
+        raise ScenarioError(f"{key}: expected a non-empty list of {{x, y, strength, width}}")
+    out = []
+    for i, s in enumerate(v):
+        k = f"{key}[{i}]"
+        if not isinstance(s, dict):
+            raise ScenarioError(f"{k}: expected a table {{x, y, strength, width}}")
+        extra = set(s) - {"x", "y", "strength", "width"}
+        if extra:
+            raise ScenarioError(f"{k}.{sorted(extra)[0]}: unknown key")
+        missing = {"x", "y", "strength", "width"} - set(s)
+        if missing:
+            raise ScenarioError(f"{k}.{sorted(missing)[0]}: missing")
+        out.append({
+            "x": _num()(f"{k}.x", s["x"]),
+            "y": _num()(f"{k}.y", s["y"]),
+            "strength": _num()(f"{k}.strength", s["strength"]),
+            "width": _num(0, strict_lo=True)(f"{k}.width", s["width"]),
+        })
+    return out
+
+
+# table -> key -> (check, default); a default of None means "optional, no value".
+SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
+    "scenario": {
+        "name": (_str, "unnamed"),
+        "seed": (_int(0), 0),
+        "agents": (_int(1, 250), 4),
+        "n_trn": (_int(1, 100_000), 100),
+        "method": (_choice(METHODS), "gpht"),
+    },
+    "domain": {
+        "x": (_pair(_num()), (0.0, 1.0)),
+        "y": (_pair(_num()), (0.0, 1.0)),
+        "grid": (_int(2, 5000), 100),
+    },
+    "field": {
+        "kind": (_choice(FIELD_KINDS), "paper"),
+        "sources": (_sources, None),
+        "background": (_num(), 0.0),
+        "path": (_str, None),
+        "bounds": (_pair(_num()), None),
+    },
+    "gp": {
+        "alpha": (_num(0, strict_lo=True), 1.0),
+        "beta": (_num(0, strict_lo=True), 0.1),
+        "noise": (_num(0), 1e-6),
+    },
+    "hotspots": {
+        "threshold": (_num(), 1.0),
+        "r_min": (_num(0, strict_lo=True), 0.05),
+        "r_max": (_num(0, strict_lo=True), 0.15),
+        "sensitivity": (_num(0, 1), 1.0),
+        "max_tries": (_int(1, 10_000), 50),
+        "kappa": (_num(0), 2.0),
+    },
+    "sharing": {
+        "mode": (_choice(SHARING_MODES), "data"),
+        "R_c": (_num(0), 0.2),
+    },
+    "world": {
+        "origin": (_triple, (-35.363262, 149.165237, 584.0)),
+        "side_m": (_num(1, strict_lo=True), 200.0),
+        "altitude_m": (_num(1), 20.0),
+        "max_altitude_m": (_num(1), 120.0),
+        "fence_margin_m": (_num(0), 20.0),
+        "homes": (_points, None),
+    },
+    "vehicle": {
+        "speed_m_s": (_num(0, 100, strict_lo=True), 10.0),
+        "accel_m_s2": (_num(0, 50, strict_lo=True), 5.0),
+        "climb_m_s": (_num(0, 50, strict_lo=True), 3.0),
+        "acceptance_m": (_num(0, 1000, strict_lo=True), 1.0),
+        "sensor": (_choice(("vehicle", "virtual")), "vehicle"),
+        "sensor_name": (_str, "FIELD"),
+        "sensor_noise": (_num(0), 0.0),
+    },
+}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario: `section(name)` gives a table with every default filled in."""
+
+    tables: dict[str, dict[str, Any]]
+    path: Path | None = None
+    raw: dict[str, Any] = field(default_factory=dict)
+
+    def __getattr__(self, name: str) -> Any:
+        # Lets code read scenario.gp["alpha"] for each table in SCHEMA.
+        tables = object.__getattribute__(self, "tables")
+        if name in tables:
+            return tables[name]
+        raise AttributeError(name)
+
+    @property
+    def base_dir(self) -> Path | None:
+        return self.path.parent if self.path else None
+
+    def test_points(self) -> np.ndarray:
+        """The n x n test grid X_test, row-major with y as rows (image layout)."""
+        return grid_points(self.domain["x"], self.domain["y"], self.domain["grid"])
+
+    def with_overrides(self, **tables: dict[str, Any]) -> Scenario:
+        """A copy with some keys replaced, e.g. `with_overrides(scenario={"seed": 3})`."""
+        raw = {k: dict(v) for k, v in self.raw.items()}
+        for table, values in tables.items():
+            raw.setdefault(table, {}).update(values)
+        return validate(raw, self.path)
+
+
+def grid_points(x_range: tuple[float, float], y_range: tuple[float, float], n: int) -> np.ndarray:
+    xs = np.linspace(*x_range, n)
+    ys = np.linspace(*y_range, n)
+    gx, gy = np.meshgrid(xs, ys)
+    return np.column_stack([gx.ravel(), gy.ravel()])
+
+
+def validate(raw: dict[str, Any], path: Path | None = None) -> Scenario:
+    """Check a parsed TOML document against SCHEMA and the cross-key rules."""
+    if not isinstance(raw, dict):
+        raise ScenarioError("scenario: expected a TOML document")
+    tables: dict[str, dict[str, Any]] = {}
+    for name in raw:
+        if name not in SCHEMA:
+            raise ScenarioError(f"{name}: unknown table (expected one of {', '.join(SCHEMA)})")
+        if not isinstance(raw[name], dict):
+            raise ScenarioError(f"{name}: expected a table")
+    for name, keys in SCHEMA.items():
+        given = raw.get(name, {})
+        for key in given:
+            if key not in keys:
+                raise ScenarioError(f"{name}.{key}: unknown key")
+        tables[name] = {
+            key: check(f"{name}.{key}", given[key]) if key in given else default
+            for key, (check, default) in keys.items()
+        }
+
+    d, f, h, w = tables["domain"], tables["field"], tables["hotspots"], tables["world"]
+    for axis in ("x", "y"):
+        lo, hi = d[axis]
+        if not hi > lo:
+            raise ScenarioError(f"domain.{axis}: zero-area domain, need lo < hi, got [{lo}, {hi}]")
+    if h["r_min"] > h["r_max"]:
+        raise ScenarioError(f"hotspots.r_min: must be <= r_max ({h['r_max']}), got {h['r_min']}")
+    if f["kind"] == "sources" and f["sources"] is None:
+        raise ScenarioError("field.sources: required when field.kind = 'sources'")
+    if f["kind"] == "grid":
+        if f["path"] is None:
+            raise ScenarioError("field.path: required when field.kind = 'grid'")
+        p = Path(f["path"])
+        if path is not None and not p.is_absolute():
+            p = path.parent / p
+        try:
+            arr = np.load(p)
+        except (OSError, ValueError) as exc:
+            raise ScenarioError(f"field.path: cannot read {p}: {exc}") from None
+        if arr.ndim != 2 or min(arr.shape) < 2 or not np.all(np.isfinite(arr)):
+            raise ScenarioError(f"field.path: need a finite 2-D array of at least 2x2, got {p}")
+    if w["homes"] is not None:
+        if len(w["homes"]) < tables["scenario"]["agents"]:
+            raise ScenarioError(
+                f"world.homes: {len(w['homes'])} homes for {tables['scenario']['agents']} agents"
+            )
+        for i, (x, y) in enumerate(w["homes"]):
+            if not (d["x"][0] <= x <= d["x"][1] and d["y"][0] <= y <= d["y"][1]):
+                raise ScenarioError(f"world.homes[{i}]: ({x}, {y}) is outside the domain")
+    if w["altitude_m"] > w["max_altitude_m"]:
+        raise ScenarioError(
+            f"world.altitude_m: above world.max_altitude_m ({w['max_altitude_m']}), "
+            f"got {w['altitude_m']}"
+        )
+    return Scenario(tables=tables, path=path, raw=raw)
+
+
+def load(path: str | Path) -> Scenario:
+    """Read and validate a scenario file; every failure is a ScenarioError."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ScenarioError(f"{p}: cannot read: {exc.strerror}") from None
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{p}: not valid TOML: {exc}") from None
+    return validate(raw, p)
+
+
+def field_of(s: Scenario):
+    """The scenario's truth field (for the simulator and metrics only, never a planner)."""
+    from sim_stub.fields import make_field
+
+    return make_field(s.field, s.domain["x"], s.domain["y"], s.base_dir)
+
+
+def homes(s: Scenario) -> np.ndarray:
+    """Each agent's start position (N, 2) in domain units: `world.homes`, else drawn
+    uniformly from the scenario seed. The stub and the offline simulator both use this,
+    so a vehicle starts where its simulated twin does."""
+    n = s.scenario["agents"]
+    if s.world["homes"] is not None:
+        return np.asarray(s.world["homes"][:n], dtype=float)
+    rng = np.random.default_rng([s.scenario["seed"], 1])
+    lo = np.array([s.domain["x"][0], s.domain["y"][0]])
+    hi = np.array([s.domain["x"][1], s.domain["y"][1]])
+    return lo + rng.random((n, 2)) * (hi - lo)
+
+
+def initial_plans(s: Scenario) -> np.ndarray:
+    """Each agent's initial random measurement locations X_trn^i, shape (N, n_trn, 2)."""
+    n, m = s.scenario["agents"], s.scenario["n_trn"]
+    rng = np.random.default_rng([s.scenario["seed"], 2])
+    lo = np.array([s.domain["x"][0], s.domain["y"][0]])
+    hi = np.array([s.domain["x"][1], s.domain["y"][1]])
+    return lo + rng.random((n, m, 2)) * (hi - lo)

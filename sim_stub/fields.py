@@ -1,0 +1,90 @@
+"""Truth fields: the world that sensors sample.
+
+Every field is a callable taking points of shape (..., 2) in domain units and returning
+values of shape (...). Select one by name and parameters with `make_field(spec)`, where
+`spec` is the `[field]` table of a scenario file.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.interpolate import RegularGridInterpolator
+
+Field = Callable[[np.ndarray], np.ndarray]
+FIELD_KINDS = ("paper", "sources", "grid")
+
+
+def paper(points: np.ndarray) -> np.ndarray:
+    """Section V of the paper: g(x, y) = sin(2 pi x) + cos(4 pi y), on [0, 1]^2."""
+    p = np.asarray(points, dtype=float)
+    return np.sin(2 * np.pi * p[..., 0]) + np.cos(4 * np.pi * p[..., 1])
+
+
+@dataclass(frozen=True)
+class Sources:
+    """A background plus Gaussian point sources: sum_k s_k exp(-|x - c_k|^2 / (2 w_k^2))."""
+
+    centers: np.ndarray  # (k, 2)
+    strengths: np.ndarray  # (k,)
+    widths: np.ndarray  # (k,)
+    background: float = 0.0
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        p = np.asarray(points, dtype=float)[..., None, :]
+        d2 = np.sum((p - self.centers) ** 2, axis=-1)
+        return self.background + np.sum(
+            self.strengths * np.exp(-d2 / (2 * self.widths**2)), axis=-1
+        )
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Values from a 2-D array spanning the domain, bilinear between cells.
+
+    values[i, j] is the field at x = xs[j], y = ys[i] (row = y, as an image)."""
+
+    values: np.ndarray
+    x_range: tuple[float, float]
+    y_range: tuple[float, float]
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        ny, nx = self.values.shape
+        xs = np.linspace(*self.x_range, nx)
+        ys = np.linspace(*self.y_range, ny)
+        interp = RegularGridInterpolator(
+            (ys, xs), self.values, method="linear", bounds_error=False, fill_value=None
+        )
+        p = np.asarray(points, dtype=float)
+        return interp(np.stack([p[..., 1], p[..., 0]], axis=-1))
+
+
+def make_field(
+    spec: Mapping[str, Any],
+    x_range: tuple[float, float] = (0.0, 1.0),
+    y_range: tuple[float, float] = (0.0, 1.0),
+    base_dir: Path | None = None,
+) -> Field:
+    """Build the field a scenario's `[field]` table describes (validated by the loader)."""
+    kind = spec["kind"]
+    if kind == "paper":
+        return paper
+    if kind == "sources":
+        srcs = spec["sources"]
+        return Sources(
+            centers=np.array([[s["x"], s["y"]] for s in srcs], dtype=float),
+            strengths=np.array([s["strength"] for s in srcs], dtype=float),
+            widths=np.array([s["width"] for s in srcs], dtype=float),
+            background=float(spec.get("background", 0.0)),
+        )
+    if kind == "grid":
+        path = Path(spec["path"])
+        if base_dir is not None and not path.is_absolute():
+            path = base_dir / path
+        values = np.load(path)
+        return Grid(np.asarray(values, dtype=float), x_range, y_range)
+    raise ValueError(f"unknown field kind {kind!r}")

@@ -1,0 +1,64 @@
+"""Geodesy between the field domain and WGS84.
+
+The domain's lower-left corner (x0, y0) sits at the scenario's origin (lat, lon, alt);
+x grows east and y grows north, and `side_m` metres span the longer side of the domain.
+Conversions go through a local East-North-Up frame at the origin (pymap3d).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pymap3d
+
+
+@dataclass(frozen=True)
+class GeoFrame:
+    """Maps domain points (x, y) to WGS84 and back."""
+
+    lat0: float
+    lon0: float
+    alt0: float
+    x_range: tuple[float, float]
+    y_range: tuple[float, float]
+    side_m: float
+
+    @classmethod
+    def from_scenario(cls, scenario) -> GeoFrame:
+        w, d = scenario.world, scenario.domain
+        lat, lon, alt = w["origin"]
+        return cls(lat, lon, alt, tuple(d["x"]), tuple(d["y"]), w["side_m"])
+
+    @property
+    def metres_per_unit(self) -> float:
+        span = max(self.x_range[1] - self.x_range[0], self.y_range[1] - self.y_range[0])
+        return self.side_m / span
+
+    def to_enu(self, x, y) -> tuple[np.ndarray, np.ndarray]:
+        s = self.metres_per_unit
+        return (np.asarray(x) - self.x_range[0]) * s, (np.asarray(y) - self.y_range[0]) * s
+
+    def from_enu(self, east, north) -> tuple[np.ndarray, np.ndarray]:
+        s = self.metres_per_unit
+        return self.x_range[0] + np.asarray(east) / s, self.y_range[0] + np.asarray(north) / s
+
+    def to_geodetic(self, x, y, up=0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Domain point (and height above the origin) to (lat, lon, alt AMSL)."""
+        e, n = self.to_enu(x, y)
+        return pymap3d.enu2geodetic(e, n, up, self.lat0, self.lon0, self.alt0)
+
+    def from_geodetic(self, lat, lon, alt=None) -> tuple[np.ndarray, np.ndarray]:
+        """(lat, lon) to the domain point below it."""
+        e, n, _ = pymap3d.geodetic2enu(
+            lat, lon, self.alt0 if alt is None else alt, self.lat0, self.lon0, self.alt0
+        )
+        return self.from_enu(e, n)
+
+    def contains(self, x, y, margin_m: float = 0.0) -> bool:
+        """Whether a domain point lies in the domain grown by `margin_m` on every side."""
+        m = margin_m / self.metres_per_unit
+        return bool(
+            self.x_range[0] - m <= x <= self.x_range[1] + m
+            and self.y_range[0] - m <= y <= self.y_range[1] + m
+        )
