@@ -1,0 +1,111 @@
+"""Autopilot conventions: what differs between ArduPilot and PX4 on the wire.
+
+The planner asks for flight modes by role ("mission", "guided", "rtl", "land", ...);
+`Autopilot` turns a role into that firmware's DO_SET_MODE parameters and decodes
+HEARTBEAT modes back to names. Mode tables come from pymavlink (`mode_mapping_acm`,
+`px4_map`, `interpret_px4_mode`) rather than being copied here.
+
+Facts encoded (see /work/shared/mavlink-notes.md):
+- ArduPilot: mission item 0 is home; it requests items with MISSION_REQUEST; take-off is
+  GUIDED, arm, NAV_TAKEOFF with param7 = altitude; the mission is started with
+  MISSION_START (as QGroundControl and MAVProxy do).
+- PX4: item 0 is the first real item; the take-off altitude is the MIS_TAKEOFF_ALT
+  parameter and NAV_TAKEOFF carries no altitude; the mission starts by switching to
+  AUTO.MISSION (as MAVSDK does).
+- Anything that is not ArduPilot is treated like PX4, as MAVSDK does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .mav import mavlink, mavutil
+
+ROLES = ("mission", "guided", "hold", "rtl", "land", "takeoff")
+
+
+@dataclass(frozen=True)
+class Autopilot:
+    """One firmware family's conventions; use `ARDUPILOT`, `PX4` or `from_heartbeat`."""
+
+    name: str
+    mav_autopilot: int
+    home_is_item0: bool
+    # role -> native mode name (ArduCopter names, or PX4 names as pymavlink spells them)
+    modes: dict[str, str]
+    takeoff_alt_param: str | None  # PX4 reads the take-off altitude from a parameter
+    starts_with_mission_start: bool
+    # ArduPilot accepts DO_SET_MODE only in GUIDED before an arm-and-takeoff
+    takeoff_mode: str | None
+
+    @staticmethod
+    def from_heartbeat(autopilot: int) -> Autopilot:
+        """Conventions for HEARTBEAT.autopilot (3 ArduPilot, anything else PX4)."""
+        return ARDUPILOT if autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA else PX4
+
+    def mode_name(self, role: str) -> str:
+        if role not in self.modes:
+            raise KeyError(f"{self.name} has no mode for role {role!r} (roles: {', '.join(ROLES)})")
+        return self.modes[role]
+
+    def set_mode_params(self, role: str, armed: bool) -> tuple[float, float, float]:
+        """param1..3 of MAV_CMD_DO_SET_MODE for a role, as MAVSDK sends them."""
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        name = self.mode_name(role)
+        if self.mav_autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+            number = {v: k for k, v in mavutil.mode_mapping_acm.items()}[name]
+            return float(base), float(number), 0.0
+        _, main, sub = mavutil.px4_map[name]
+        return float(base), float(main), float(sub)
+
+    def decode_mode(self, base_mode: int, custom_mode: int) -> str:
+        """The native mode name of a HEARTBEAT, or "UNKNOWN"."""
+        if not base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return "UNKNOWN"
+        if self.mav_autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+            return mavutil.mode_mapping_acm.get(custom_mode, "UNKNOWN")
+        return mavutil.interpret_px4_mode(base_mode, custom_mode)
+
+    def role_of(self, mode: str) -> str | None:
+        """The role a native mode name plays, e.g. "AUTO" -> "mission" on ArduPilot."""
+        for role, name in self.modes.items():
+            if name == mode:
+                return role
+        return None
+
+
+ARDUPILOT = Autopilot(
+    name="ArduPilot",
+    mav_autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+    home_is_item0=True,
+    modes={
+        "mission": "AUTO",
+        "guided": "GUIDED",
+        "hold": "LOITER",
+        "rtl": "RTL",
+        "land": "LAND",
+        "takeoff": "GUIDED",
+    },
+    takeoff_alt_param=None,
+    starts_with_mission_start=True,
+    takeoff_mode="guided",
+)
+
+PX4 = Autopilot(
+    name="PX4",
+    mav_autopilot=mavlink.MAV_AUTOPILOT_PX4,
+    home_is_item0=False,
+    modes={
+        "mission": "MISSION",
+        "guided": "LOITER",  # PX4's closest analogue to GUIDED for a GCS is AUTO.LOITER
+        "hold": "LOITER",
+        "rtl": "RTL",
+        "land": "LAND",
+        "takeoff": "TAKEOFF",
+    },
+    takeoff_alt_param="MIS_TAKEOFF_ALT",
+    starts_with_mission_start=False,
+    takeoff_mode=None,
+)

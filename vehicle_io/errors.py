@@ -1,0 +1,46 @@
+"""Errors raised by vehicle_io; all are `GphtError`s so the CLI prints them on one line."""
+
+from __future__ import annotations
+
+from planner.errors import GphtError
+
+
+class VehicleIOError(GphtError):
+    """Base class of every vehicle_io error."""
+
+
+class LinkURLError(VehicleIOError):
+    """A connection URL that cannot be opened (bad scheme, host or port)."""
+
+    status = 2
+
+
+class NoHeartbeatError(VehicleIOError):
+    """Nothing (or nothing from the target system) was heard within the timeout."""
+
+
+class WrongSystemIdError(NoHeartbeatError):
+    """Heartbeats arrived, but only from other system ids than the target."""
+
+
+class CommandError(VehicleIOError):
+    """A COMMAND_LONG/COMMAND_INT that was refused or never acknowledged."""
+
+
+class MissionError(VehicleIOError):
+    """A mission transfer that failed: timeout, protocol error or an error MISSION_ACK."""
+
+
+class MissionRejectedError(MissionError):
+    """The vehicle answered a mission transfer with an error MISSION_ACK."""
+
+    def __init__(self, message: str, result: int, result_name: str) -> None:
+        super().__init__(message)
+        self.result = result
+        self.result_name = result_name
+
+
+class MissionFileError(VehicleIOError):
+    """A mission file (.plan or .waypoints) that cannot be read."""
+
+    status = 2

@@ -1,0 +1,181 @@
+"""The MAVLink link: open a connection URL, speak as a ground station, find the vehicle.
+
+URLs (what pymavlink's `mavlink_connection` understands, checked here first so that a
+typo gives a one-line error instead of pymavlink guessing a log file or serial port):
+  udpin:HOST:PORT    listen; the vehicle sends to us (ArduPilot SITL's default output)
+  udpout:HOST:PORT   send to the vehicle; it answers the last sender (the stub fleet)
+  tcp:HOST:PORT      connect to a TCP server (SITL's tcp:5760)
+  tcpin:HOST:PORT    accept one TCP client
+  serial:DEV[:BAUD] or a bare device path (/dev/ttyUSB0, /dev/ttyACM0:57600, COM3)
+
+Our own ids (default 250/191) must differ from the vehicle's: MAVSDK and QGroundControl
+ignore a system whose HEARTBEAT comes from their own ids, and we must not look like a
+vehicle. We send a GCS HEARTBEAT at 1 Hz: an `udpout` peer only learns our address from
+traffic, and autopilots use GCS heartbeats for their link-loss failsafe.
+"""
+
+from __future__ import annotations
+
+import re
+import select
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from .errors import LinkURLError, NoHeartbeatError, VehicleIOError, WrongSystemIdError
+from .mav import mavlink, mavutil
+
+DEFAULT_SOURCE_SYSTEM = 250
+DEFAULT_SOURCE_COMPONENT = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+AUTOPILOT_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1  # vehicles are found by component 1
+HEARTBEAT_PERIOD_S = 1.0
+
+_NET_SCHEMES = ("udpin", "udpout", "tcp", "tcpin")
+_HOST_PORT = re.compile(r"^(?P<host>[^:\s]+):(?P<port>\d+)$")
+_SERIAL = re.compile(r"^(?P<dev>(/dev/[^:\s]+|COM\d+))(:(?P<baud>\d+))?$", re.IGNORECASE)
+
+
+@dataclass(frozen=True)
+class LinkURL:
+    """A parsed connection URL; `device` is what pymavlink is given."""
+
+    scheme: str  # udpin, udpout, tcp, tcpin or serial
+    device: str
+    host: str | None = None
+    port: int | None = None
+    baud: int = 115200
+
+    def __str__(self) -> str:
+        if self.scheme == "serial":
+            return f"serial:{self.device}:{self.baud}"
+        return f"{self.scheme}:{self.host}:{self.port}"
+
+
+def parse_url(url: str) -> LinkURL:
+    """Check and split a connection URL; raises `LinkURLError` naming what is wrong."""
+    if not isinstance(url, str) or not url.strip():
+        raise LinkURLError("connection URL is empty (expected e.g. udpout:127.0.0.1:14550)")
+    url = url.strip()
+    scheme, sep, rest = url.partition(":")
+    if sep and scheme in _NET_SCHEMES:
+        m = _HOST_PORT.match(rest)
+        if not m:
+            raise LinkURLError(f"connection URL {url!r}: expected {scheme}:HOST:PORT")
+        port = int(m["port"])
+        if not 0 < port < 65536:
+            raise LinkURLError(f"connection URL {url!r}: port {port} is not in 1..65535")
+        host = m["host"]
+        return LinkURL(scheme, f"{scheme}:{host}:{port}", host, port)
+    serial = rest if scheme == "serial" else url
+    m = _SERIAL.match(serial)
+    if m:
+        baud = int(m["baud"]) if m["baud"] else 115200
+        if baud <= 0:
+            raise LinkURLError(f"connection URL {url!r}: baud rate must be positive")
+        return LinkURL("serial", m["dev"], baud=baud)
+    raise LinkURLError(
+        f"connection URL {url!r}: unknown form (expected udpin:HOST:PORT, udpout:HOST:PORT, "
+        "tcp:HOST:PORT, tcpin:HOST:PORT or a serial device such as /dev/ttyUSB0:57600)"
+    )
+
+
+class Link:
+    """A pymavlink connection with our ids, a 1 Hz GCS heartbeat and a bounded `recv`."""
+
+    def __init__(
+        self,
+        url: str,
+        source_system: int = DEFAULT_SOURCE_SYSTEM,
+        source_component: int = DEFAULT_SOURCE_COMPONENT,
+    ) -> None:
+        self.url = parse_url(url)
+        if not 1 <= source_system <= 255 or not 0 <= source_component <= 255:
+            raise LinkURLError(f"source ids {source_system}/{source_component} out of range")
+        try:
+            self.conn: Any = mavutil.mavlink_connection(
+                self.url.device,
+                baud=self.url.baud,
+                source_system=source_system,
+                source_component=source_component,
+                autoreconnect=False,
+                retries=0,
+            )
+        except (OSError, ValueError) as e:
+            raise VehicleIOError(f"cannot open {self.url}: {e}") from e
+        self.mav = self.conn.mav
+        self.source_system = source_system
+        self.source_component = source_component
+        self._last_heartbeat_sent = -HEARTBEAT_PERIOD_S
+
+    def send_heartbeat(self) -> None:
+        self.mav.heartbeat_send(
+            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE
+        )
+        self._last_heartbeat_sent = time.monotonic()
+
+    def heartbeat_if_due(self) -> None:
+        if time.monotonic() - self._last_heartbeat_sent >= HEARTBEAT_PERIOD_S:
+            self.send_heartbeat()
+
+    def recv(self, timeout: float) -> Any | None:
+        """The next MAVLink message, waiting at most `timeout` seconds (0: don't wait).
+
+        Keeps the GCS heartbeat going while it waits. Corrupt data is skipped.
+        """
+        deadline = time.monotonic() + max(0.0, timeout)
+        while True:
+            self.heartbeat_if_due()
+            try:
+                msg = self.conn.recv_msg()
+            except OSError as e:
+                raise VehicleIOError(f"link {self.url} failed: {e}") from e
+            if msg is not None:
+                if msg.get_type() != "BAD_DATA":
+                    return msg
+                continue
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            # Wake up for the next heartbeat too, so that a long wait keeps the link alive.
+            wait = min(remaining, HEARTBEAT_PERIOD_S)
+            try:
+                select.select([self.conn.fd], [], [], wait)
+            except (OSError, ValueError, TypeError):
+                time.sleep(min(wait, 0.01))  # no selectable fd (e.g. some serial ports)
+
+    def wait_heartbeat(self, target_system: int, timeout: float, on_message=None) -> Any:
+        """Wait for a HEARTBEAT from `target_system`, component 1, and return it.
+
+        Every message received meanwhile is passed to `on_message`. Raises
+        `WrongSystemIdError` when only other systems were heard, else `NoHeartbeatError`.
+        """
+        deadline = time.monotonic() + timeout
+        others: set[int] = set()
+        self.send_heartbeat()
+        while (remaining := deadline - time.monotonic()) > 0:
+            msg = self.recv(remaining)
+            if msg is None:
+                break
+            if on_message is not None:
+                on_message(msg)
+            if msg.get_type() != "HEARTBEAT" or msg.get_srcComponent() != AUTOPILOT_COMPONENT:
+                continue
+            if msg.type == mavlink.MAV_TYPE_GCS:
+                continue  # another ground station, not a vehicle
+            if msg.get_srcSystem() == target_system:
+                return msg
+            others.add(msg.get_srcSystem())
+        where = f"on {self.url} within {timeout:g} s"
+        if others:
+            heard = ", ".join(str(s) for s in sorted(others))
+            raise WrongSystemIdError(
+                f"wrong system id: no heartbeat from system {target_system} {where}, "
+                f"but heard system {heard}"
+            )
+        raise NoHeartbeatError(f"no heartbeat from system {target_system} {where}")
+
+    def close(self) -> None:
+        try:
+            self.conn.close()
+        except OSError:
+            pass
