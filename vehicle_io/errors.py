@@ -24,7 +24,14 @@ class WrongSystemIdError(NoHeartbeatError):
 
 
 class CommandError(VehicleIOError):
-    """A COMMAND_LONG/COMMAND_INT that was refused or never acknowledged."""
+    """A COMMAND_LONG/COMMAND_INT that was refused or never acknowledged.
+
+    `result` is the MAV_RESULT of a refusal, or None for a timeout.
+    """
+
+    def __init__(self, message: str, result: int | None = None) -> None:
+        super().__init__(message)
+        self.result = result
 
 
 class MissionError(VehicleIOError):

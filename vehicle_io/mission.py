@@ -1,0 +1,245 @@
+"""The MAVLink mission protocol, client side, as transactions (see transaction.py).
+
+Upload: MISSION_COUNT; the vehicle asks for each item with MISSION_REQUEST_INT (PX4) or
+MISSION_REQUEST (ArduPilot) and we answer every request, repeated ones too, with
+MISSION_ITEM_INT; the upload succeeds only on MISSION_ACK(ACCEPTED) after the last item
+was requested. MISSION_COUNT is re-sent while no request comes; once items flow it is the
+vehicle's job to re-request (devguide), so we only wait, up to `retries` timeouts in a
+row without progress. An error ACK raises `MissionRejectedError` naming the result
+(e.g. MAV_MISSION_OUT_OF_BOUNDS); the vehicle then keeps its old mission.
+
+Download: MISSION_REQUEST_LIST, MISSION_COUNT, then MISSION_REQUEST_INT(seq) for each
+item (re-sent on timeout), then our MISSION_ACK(ACCEPTED).
+
+Clear: MISSION_CLEAR_ALL answered by MISSION_ACK. Set current without a command:
+MISSION_SET_CURRENT answered by MISSION_CURRENT (for autopilots without
+MAV_CMD_DO_SET_MISSION_CURRENT).
+
+Timeouts follow the devguide (1.5 s default, 5 retries).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from .errors import MissionError, MissionRejectedError
+from .items import MissionItem
+from .link import Link
+from .mav import enum_name, mavlink
+from .transaction import Transaction
+
+MISSION_TIMEOUT_S = 1.5
+MISSION_RETRIES = 5
+MISSION = mavlink.MAV_MISSION_TYPE_MISSION
+
+
+def check_items(items: Sequence[MissionItem]) -> None:
+    """Reject what a vehicle would: non-contiguous seq, mixed mission types."""
+    for i, it in enumerate(items):
+        if it.seq != i:
+            raise MissionError(f"mission item {i} has seq {it.seq}: seq must run 0..n-1")
+    if len({it.mission_type for it in items}) > 1:
+        raise MissionError("mission items have different mission_type values")
+
+
+def _result_name(result: int) -> str:
+    return enum_name("MAV_MISSION_RESULT", result)
+
+
+class _MissionTx(Transaction):
+    def __init__(self, link: Link, target_system: int, target_component: int,
+                 mission_type: int, timeout: float, retries: int) -> None:  # fmt: skip
+        super().__init__(link, target_system, target_component)
+        self.mission_type, self.timeout, self.retries = mission_type, timeout, retries
+        self.deadline = 0.0
+        self.misses = 0  # timeouts in a row without progress
+
+    def _is_reply(self, msg, *types: str) -> bool:
+        return (
+            msg.get_type() in types
+            and self.from_target(msg)
+            and self.addressed_to_us(msg)
+            and getattr(msg, "mission_type", MISSION) == self.mission_type
+        )
+
+    def _progress(self, now: float) -> None:
+        self.misses = 0
+        self.deadline = now + self.timeout
+
+    def _expired(self, now: float, what: str) -> bool:
+        """True when the timeout passed and a retry is allowed; raises when none is left."""
+        if now < self.deadline:
+            return False
+        self.misses += 1
+        if self.misses > self.retries:
+            raise MissionError(
+                f"mission {what}: system {self.target_system} did not answer "
+                f"({self.misses} timeouts of {self.timeout:g} s)"
+            )
+        self.deadline = now + self.timeout
+        return True
+
+
+class UploadTx(_MissionTx):
+    """Upload `items` (seq 0..n-1); `result` is the number of items accepted."""
+
+    def __init__(self, link: Link, target_system: int, target_component: int,
+                 items: Sequence[MissionItem], *, mission_type: int = MISSION,
+                 timeout: float = MISSION_TIMEOUT_S,
+                 retries: int = MISSION_RETRIES) -> None:  # fmt: skip
+        super().__init__(link, target_system, target_component, mission_type, timeout, retries)
+        self.items = list(items)
+        check_items(self.items)
+        self.requested: set[int] = set()
+
+    def _send_count(self) -> None:
+        self.mav.mission_count_send(self.target_system, self.target_component,
+                                    len(self.items), self.mission_type)  # fmt: skip
+
+    def start(self, now: float) -> None:
+        self._send_count()
+        self._progress(now)
+
+    def handle(self, msg, now: float) -> None:
+        if self._is_reply(msg, "MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            seq = msg.seq
+            if not 0 <= seq < len(self.items):
+                raise MissionError(
+                    f"mission upload: system {self.target_system} asked for item {seq} "
+                    f"of {len(self.items)}"
+                )
+            # current=1 on item 0 only: MAVSDK insists on exactly one current item.
+            self.mav.send(self.items[seq].to_msg(self.target_system, self.target_component,
+                                                 current=seq == 0))  # fmt: skip
+            if seq not in self.requested:
+                self.requested.add(seq)
+                self._progress(now)
+        elif self._is_reply(msg, "MISSION_ACK"):
+            if msg.type == mavlink.MAV_MISSION_ACCEPTED:
+                if len(self.requested) < len(self.items):
+                    raise MissionError(
+                        f"mission upload: system {self.target_system} accepted after "
+                        f"{len(self.requested)} of {len(self.items)} items (protocol error)"
+                    )
+                self.finish(len(self.items))
+                return
+            name = _result_name(msg.type)
+            raise MissionRejectedError(
+                f"mission rejected by system {self.target_system}: {name}", msg.type, name
+            )
+
+    def tick(self, now: float) -> None:
+        if self._expired(now, "upload") and not self.requested:
+            self._send_count()  # the count (or the first request) was lost
+
+
+class DownloadTx(_MissionTx):
+    """Download the vehicle's mission; `result` is the list of `MissionItem`s."""
+
+    def __init__(self, link: Link, target_system: int, target_component: int, *,
+                 mission_type: int = MISSION, timeout: float = MISSION_TIMEOUT_S,
+                 retries: int = MISSION_RETRIES) -> None:  # fmt: skip
+        super().__init__(link, target_system, target_component, mission_type, timeout, retries)
+        self.count: int | None = None
+        self.items: list[MissionItem] = []
+
+    def _request_next(self) -> None:
+        if self.count is None:
+            self.mav.mission_request_list_send(self.target_system, self.target_component,
+                                               self.mission_type)  # fmt: skip
+        else:
+            self.mav.mission_request_int_send(self.target_system, self.target_component,
+                                              len(self.items), self.mission_type)  # fmt: skip
+
+    def _complete(self) -> None:
+        self.mav.mission_ack_send(self.target_system, self.target_component,
+                                  mavlink.MAV_MISSION_ACCEPTED, self.mission_type)  # fmt: skip
+        self.finish(self.items)
+
+    def start(self, now: float) -> None:
+        self._request_next()
+        self._progress(now)
+
+    def handle(self, msg, now: float) -> None:
+        if self.count is None and self._is_reply(msg, "MISSION_COUNT"):
+            self.count = msg.count
+            self._progress(now)
+            if self.count == 0:
+                self._complete()
+            else:
+                self._request_next()
+        elif self.count is not None and self._is_reply(msg, "MISSION_ITEM_INT", "MISSION_ITEM"):
+            if msg.seq != len(self.items):
+                return  # a late duplicate; the item we want was re-requested
+            self.items.append(MissionItem.from_msg(msg))
+            self._progress(now)
+            if len(self.items) == self.count:
+                self._complete()
+            else:
+                self._request_next()
+        elif self._is_reply(msg, "MISSION_ACK") and msg.type != mavlink.MAV_MISSION_ACCEPTED:
+            name = _result_name(msg.type)
+            raise MissionRejectedError(
+                f"mission download refused by system {self.target_system}: {name}",
+                msg.type, name,
+            )  # fmt: skip
+
+    def tick(self, now: float) -> None:
+        if self._expired(now, "download"):
+            self._request_next()
+
+
+class ClearTx(_MissionTx):
+    """MISSION_CLEAR_ALL, confirmed by MISSION_ACK(ACCEPTED)."""
+
+    def __init__(self, link: Link, target_system: int, target_component: int, *,
+                 mission_type: int = MISSION, timeout: float = MISSION_TIMEOUT_S,
+                 retries: int = MISSION_RETRIES) -> None:  # fmt: skip
+        super().__init__(link, target_system, target_component, mission_type, timeout, retries)
+
+    def _send(self) -> None:
+        self.mav.mission_clear_all_send(self.target_system, self.target_component,
+                                        self.mission_type)  # fmt: skip
+
+    def start(self, now: float) -> None:
+        self._send()
+        self._progress(now)
+
+    def handle(self, msg, now: float) -> None:
+        if not self._is_reply(msg, "MISSION_ACK"):
+            return
+        if msg.type != mavlink.MAV_MISSION_ACCEPTED:
+            name = _result_name(msg.type)
+            raise MissionRejectedError(
+                f"mission clear refused by system {self.target_system}: {name}", msg.type, name
+            )
+        self.finish(True)
+
+    def tick(self, now: float) -> None:
+        if self._expired(now, "clear"):
+            self._send()
+
+
+class SetCurrentMessageTx(_MissionTx):
+    """MISSION_SET_CURRENT(seq), confirmed by a MISSION_CURRENT showing seq."""
+
+    def __init__(self, link: Link, target_system: int, target_component: int, seq: int, *,
+                 timeout: float = MISSION_TIMEOUT_S,
+                 retries: int = MISSION_RETRIES) -> None:  # fmt: skip
+        super().__init__(link, target_system, target_component, MISSION, timeout, retries)
+        self.seq = seq
+
+    def _send(self) -> None:
+        self.mav.mission_set_current_send(self.target_system, self.target_component, self.seq)
+
+    def start(self, now: float) -> None:
+        self._send()
+        self._progress(now)
+
+    def handle(self, msg, now: float) -> None:
+        if msg.get_type() == "MISSION_CURRENT" and self.from_target(msg) and msg.seq == self.seq:
+            self.finish(self.seq)
+
+    def tick(self, now: float) -> None:
+        if self._expired(now, f"set current {self.seq}"):
+            self._send()
