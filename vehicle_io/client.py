@@ -1,0 +1,295 @@
+"""`Vehicle`: the one object a planner uses to fly a vehicle over MAVLink.
+
+    from vehicle_io.client import Vehicle
+    from vehicle_io.items import build_waypoint_mission, waypoint_seq
+
+    v = Vehicle.connect("udpout:127.0.0.1:14550", target_system=1, timeout=10,
+                        sensor_name="FIELD")
+    v.takeoff(20.0)                          # arms if needed; waits until near 20 m
+    items = v.waypoint_mission([(lat, lon, 20.0), ...], acceptance_m=1.0)
+    v.upload_mission(items)                  # returns when MISSION_ACK(ACCEPTED)
+    v.start_mission()
+    while True:
+        for ev in v.poll(0.1):               # pump messages, get new events
+            if isinstance(ev, Reached):      # ev.seq, ev.reading (SensorReading | None)
+                ...
+    v.rtl(); v.close()
+
+Threading model: none. Everything runs in the caller's thread. `poll(timeout)` reads
+messages for up to `timeout` seconds (returning early once an event arrived) and folds
+them into `telemetry`. Blocking calls (`arm`, `upload_mission`, ...) run the same
+receive loop until their transaction ends, so telemetry keeps updating while they wait;
+events produced meanwhile are kept and returned by the next `poll`. Do not call one
+`Vehicle` from two threads.
+
+Errors: every failure raises a `vehicle_io.errors.VehicleIOError` (a `GphtError`) whose
+message is one line fit for the user: `NoHeartbeatError`, `WrongSystemIdError`,
+`CommandError`, `MissionError`, `MissionRejectedError` (`.result_name`, e.g.
+"MAV_MISSION_OUT_OF_BOUNDS").
+
+Mission numbering depends on the autopilot (`v.autopilot.home_is_item0`): on ArduPilot
+item 0 is home and waypoint i is seq i+1; on PX4 waypoint i is seq i. `Reached.seq` and
+`set_current(seq)` use mission seq numbers; see `items.waypoint_seq`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+from .autopilot import Autopilot
+from .commands import CommandTx, ParamSetTx
+from .errors import CommandError, VehicleIOError
+from .items import MissionItem, build_waypoint_mission
+from .link import AUTOPILOT_COMPONENT, DEFAULT_SOURCE_COMPONENT, DEFAULT_SOURCE_SYSTEM, Link
+from .mav import mavlink
+from .mission import ClearTx, DownloadTx, SetCurrentMessageTx, UploadTx
+from .telemetry import DEFAULT_RATES_HZ, Event, Telemetry
+from .transaction import Transaction
+
+NAN = math.nan
+
+
+class Vehicle:
+    """A connected vehicle: telemetry, commands and the mission protocol (see module doc)."""
+
+    def __init__(self, link: Link, target_system: int, heartbeat: Any,
+                 sensor_name: str | None = None) -> None:  # fmt: skip
+        """Use `Vehicle.connect`; this wraps a link that already heard `heartbeat`."""
+        self.link = link
+        self.target_system = target_system
+        self.target_component = AUTOPILOT_COMPONENT
+        self.autopilot: Autopilot = Autopilot.from_heartbeat(heartbeat.autopilot)
+        self.mav_type: int = heartbeat.type
+        self.telemetry = Telemetry(target_system, self.autopilot, sensor_name)
+        self._events: list[Event] = []
+        self.rate_errors: list[str] = []  # SET_MESSAGE_INTERVAL requests the vehicle refused
+        self.telemetry.update(heartbeat)
+
+    # --- connection ----------------------------------------------------------------------
+    @classmethod
+    def connect(
+        cls,
+        url: str,
+        target_system: int = 1,
+        timeout: float = 10.0,
+        sensor_name: str | None = None,
+        *,
+        source_system: int = DEFAULT_SOURCE_SYSTEM,
+        source_component: int = DEFAULT_SOURCE_COMPONENT,
+        rates_hz: dict[int, float] | None = None,
+    ) -> Vehicle:
+        """Open `url`, wait up to `timeout` s for system `target_system`'s HEARTBEAT
+        (component 1), detect the autopilot and request telemetry rates.
+
+        `sensor_name`: the NAMED_VALUE_FLOAT name carrying the field reading (None: ignore
+        such messages). `rates_hz`: message id -> Hz (default `telemetry.DEFAULT_RATES_HZ`);
+        refusals are recorded in `rate_errors`, not raised (not every autopilot streams
+        every message). Raises `NoHeartbeatError`, `WrongSystemIdError`, `LinkURLError`.
+        """
+        link = Link(url, source_system, source_component)
+        early: list[Any] = []
+        try:
+            hb = link.wait_heartbeat(target_system, timeout, on_message=early.append)
+        except VehicleIOError:
+            link.close()
+            raise
+        v = cls(link, target_system, hb, sensor_name)
+        for msg in early:
+            v._dispatch(msg)
+        try:
+            v.request_rates(DEFAULT_RATES_HZ if rates_hz is None else rates_hz)
+        except VehicleIOError:
+            link.close()
+            raise
+        return v
+
+    def close(self) -> None:
+        self.link.close()
+
+    def __enter__(self) -> Vehicle:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- the receive loop ----------------------------------------------------------------
+    def _dispatch(self, msg: Any) -> None:
+        self._events.extend(self.telemetry.update(msg))
+
+    def poll(self, timeout: float = 0.0) -> list[Event]:
+        """Pump received messages into `telemetry` for up to `timeout` seconds and return
+        the events since the last call (`Reached`, `SensorReading`, `ModeChanged`,
+        `ArmedChanged`, `StatusText`, `Rebooted`). Returns as soon as there is an event;
+        with timeout 0 it only drains what is already buffered."""
+        deadline = time.monotonic() + timeout
+        while True:
+            msg = self.link.recv(max(0.0, deadline - time.monotonic()) if not self._events else 0)
+            if msg is None:
+                break
+            self._dispatch(msg)
+        events, self._events = self._events, []
+        return events
+
+    def run(self, tx: Transaction, limit_s: float = 120.0) -> Any:
+        """Drive a transaction to its end while dispatching telemetry; returns its result.
+
+        `limit_s` is only a backstop: transactions time out on their own retries.
+        """
+        start = time.monotonic()
+        tx.start(start)
+        while not tx.done:
+            now = time.monotonic()
+            if now - start > limit_s:
+                raise VehicleIOError(f"{type(tx).__name__} did not finish within {limit_s:g} s")
+            tx.tick(now)
+            msg = self.link.recv(0.02)
+            if msg is not None:
+                self._dispatch(msg)
+                tx.handle(msg, time.monotonic())
+        return tx.result
+
+    def wait_until(self, condition, timeout: float, what: str) -> None:
+        """Pump messages until `condition(telemetry)` holds; raises VehicleIOError on timeout."""
+        deadline = time.monotonic() + timeout
+        while not condition(self.telemetry):
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise VehicleIOError(
+                    f"system {self.target_system}: {what} not reached within {timeout:g} s"
+                )
+            msg = self.link.recv(min(remaining, 0.1))
+            if msg is not None:
+                self._dispatch(msg)
+
+    # --- commands ------------------------------------------------------------------------
+    def command(self, command: int, *params: float, use_int: bool = False,
+                frame: int = mavlink.MAV_FRAME_GLOBAL, timeout: float = 1.0,
+                retries: int = 3) -> Any:  # fmt: skip
+        """Send a MAV_CMD (COMMAND_LONG, or COMMAND_INT with `use_int`) and wait for its
+        ACCEPTED COMMAND_ACK (returned). Raises `CommandError` otherwise."""
+        tx = CommandTx(self.link, self.target_system, self.target_component, command, params,
+                       use_int=use_int, frame=frame, timeout=timeout,
+                       retries=retries)  # fmt: skip
+        return self.run(tx)
+
+    def set_param(self, name: str, value: float) -> None:
+        """PARAM_SET a float parameter, confirmed by PARAM_VALUE."""
+        self.run(ParamSetTx(self.link, self.target_system, self.target_component, name, value))
+
+    def request_rates(self, rates_hz: dict[int, float]) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL for each message id; refusals go to `rate_errors`."""
+        for msg_id, hz in rates_hz.items():
+            interval_us = -1 if hz <= 0 else 1e6 / hz  # -1 disables the stream
+            try:
+                self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
+            except CommandError as e:
+                if e.result is None:
+                    raise  # no answer at all: the link is broken, not the message
+                self.rate_errors.append(str(e))
+
+    def arm(self, wait: bool = True, timeout: float = 10.0) -> None:
+        """MAV_CMD_COMPONENT_ARM_DISARM(1); with `wait`, until HEARTBEAT shows armed."""
+        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        if wait:
+            self.wait_until(lambda t: t.armed, timeout, "armed")
+
+    def disarm(self) -> None:
+        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+
+    def set_mode(self, role: str, wait: bool = True, timeout: float = 5.0) -> None:
+        """Switch to the mode playing `role` ("mission", "guided", "hold", "rtl", "land",
+        "takeoff") with MAV_CMD_DO_SET_MODE as MAVSDK sends it; with `wait`, until the
+        HEARTBEAT shows it."""
+        name = self.autopilot.mode_name(role)
+        self.command(mavlink.MAV_CMD_DO_SET_MODE,
+                     *self.autopilot.set_mode_params(role, bool(self.telemetry.armed)))
+        if wait:
+            self.wait_until(lambda t: t.mode == name, timeout, f"mode {name}")
+
+    def takeoff(self, alt: float, wait: bool = True, timeout: float = 120.0) -> None:
+        """Take off to `alt` metres above home, the autopilot's way, arming if needed.
+
+        ArduPilot: GUIDED, arm, NAV_TAKEOFF(param7 = alt). PX4: MIS_TAKEOFF_ALT = alt, arm,
+        NAV_TAKEOFF without altitude. With `wait`, returns once the relative altitude is
+        within 5% (at least 0.5 m) of `alt`.
+        """
+        ap = self.autopilot
+        if ap.takeoff_alt_param:
+            self.set_param(ap.takeoff_alt_param, alt)
+        if ap.takeoff_mode:
+            self.set_mode(ap.takeoff_mode)
+        if not self.telemetry.armed:
+            self.arm()
+        if ap.takeoff_alt_param:
+            self.command(mavlink.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, NAN)
+        else:
+            self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt)
+        if wait:
+            margin = max(0.5, 0.05 * alt)
+            self.wait_until(
+                lambda t: t.position is not None and t.position.rel_alt >= alt - margin,
+                timeout, f"take-off altitude {alt:g} m",
+            )  # fmt: skip
+
+    def start_mission(self) -> None:
+        """Fly the uploaded mission: mission mode (AUTO / AUTO.MISSION); on ArduPilot also
+        MAV_CMD_MISSION_START, as QGroundControl and MAVProxy do."""
+        self.set_mode("mission")
+        if self.autopilot.starts_with_mission_start:
+            self.command(mavlink.MAV_CMD_MISSION_START, 0, 0)
+
+    def set_current(self, seq: int) -> None:
+        """Make mission item `seq` the next one flown: MAV_CMD_DO_SET_MISSION_CURRENT, or
+        MISSION_SET_CURRENT where the command is unsupported."""
+        try:
+            self.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, seq)
+        except CommandError as e:
+            if e.result not in (mavlink.MAV_RESULT_UNSUPPORTED, mavlink.MAV_RESULT_DENIED):
+                raise
+            self.run(SetCurrentMessageTx(self.link, self.target_system, self.target_component,
+                                         seq))  # fmt: skip
+
+    def rtl(self) -> None:
+        """Return to launch (MAV_CMD_NAV_RETURN_TO_LAUNCH, or the RTL mode if unsupported)."""
+        self._command_or_mode(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, "rtl")
+
+    def land(self) -> None:
+        """Land where it is (MAV_CMD_NAV_LAND, or the LAND mode if unsupported)."""
+        self._command_or_mode(mavlink.MAV_CMD_NAV_LAND, "land")
+
+    def _command_or_mode(self, command: int, role: str) -> None:
+        try:
+            self.command(command, 0, 0, 0, NAN, 0, 0, 0)
+        except CommandError as e:
+            if e.result != mavlink.MAV_RESULT_UNSUPPORTED:
+                raise
+            self.set_mode(role, wait=False)
+
+    def wait_landed(self, timeout: float = 300.0) -> None:
+        """Pump until EXTENDED_SYS_STATE says ON_GROUND (or the vehicle disarms)."""
+        self.wait_until(
+            lambda t: t.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND or t.armed is False,
+            timeout, "landed",
+        )  # fmt: skip
+
+    # --- missions ------------------------------------------------------------------------
+    def waypoint_mission(self, points: Iterable[Sequence[float]],
+                         acceptance_m: float) -> list[MissionItem]:  # fmt: skip
+        """`items.build_waypoint_mission` for this vehicle's autopilot and home."""
+        return build_waypoint_mission(points, self.autopilot, acceptance_m, self.telemetry.home)
+
+    def upload_mission(self, items: Sequence[MissionItem]) -> int:
+        """Upload `items` (seq 0..n-1, home first on ArduPilot); returns the count once the
+        vehicle answers MISSION_ACK(ACCEPTED). Raises `MissionRejectedError` (error ACK) or
+        `MissionError` (timeout, protocol error)."""
+        return self.run(UploadTx(self.link, self.target_system, self.target_component, items))
+
+    def download_mission(self) -> list[MissionItem]:
+        """The vehicle's current mission, as `MissionItem`s (home first on ArduPilot)."""
+        return self.run(DownloadTx(self.link, self.target_system, self.target_component))
+
+    def clear_mission(self) -> None:
+        self.run(ClearTx(self.link, self.target_system, self.target_component))
