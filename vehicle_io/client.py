@@ -5,7 +5,7 @@
 
     v = Vehicle.connect("udpout:127.0.0.1:14550", target_system=1, timeout=10,
                         sensor_name="FIELD")
-    v.takeoff(20.0)                          # arms if needed; waits until near 20 m
+    v.takeoff(20.0)                          # waits for GPS/home, arms, climbs to ~20 m
     items = v.waypoint_mission([(lat, lon, 20.0), ...], acceptance_m=1.0)
     v.upload_mission(items)                  # returns when MISSION_ACK(ACCEPTED)
     v.start_mission()
@@ -190,6 +190,17 @@ class Vehicle:
                     raise  # no answer at all: the link is broken, not the message
                 self.rate_errors.append(str(e))
 
+    def wait_ready(self, timeout: float = 60.0) -> None:
+        """Pump until the vehicle has a 3D GPS fix, a position and a home position (asks
+        for HOME_POSITION once, as MAVProxy does); arming fails before that."""
+        if self.telemetry.home is None:
+            try:
+                self.command(mavlink.MAV_CMD_GET_HOME_POSITION)
+            except CommandError as e:
+                if e.result is None:
+                    raise
+        self.wait_until(lambda t: t.ready, timeout, "GPS fix and home position")
+
     def arm(self, wait: bool = True, timeout: float = 10.0) -> None:
         """MAV_CMD_COMPONENT_ARM_DISARM(1); with `wait`, until HEARTBEAT shows armed."""
         self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
@@ -213,10 +224,11 @@ class Vehicle:
         """Take off to `alt` metres above home, the autopilot's way, arming if needed.
 
         ArduPilot: GUIDED, arm, NAV_TAKEOFF(param7 = alt). PX4: MIS_TAKEOFF_ALT = alt, arm,
-        NAV_TAKEOFF without altitude. With `wait`, returns once the relative altitude is
-        within 5% (at least 0.5 m) of `alt`.
+        NAV_TAKEOFF without altitude. Waits for `wait_ready` first. With `wait`, returns
+        once the relative altitude is within 5% (at least 0.5 m) of `alt`.
         """
         ap = self.autopilot
+        self.wait_ready()
         if ap.takeoff_alt_param:
             self.set_param(ap.takeoff_alt_param, alt)
         if ap.takeoff_mode:

@@ -107,6 +107,8 @@ class Telemetry:
         self.mission_total: int | None = None
         self.mission_state: int | None = None  # MISSION_STATE: 1 none .. 5 complete
         self.mission_current_received: float | None = None
+        self.gps_fix_type: int = 0  # GPS_FIX_TYPE: 3 is a 3D fix
+        self.satellites: int = 0
         self.time_boot_ms: int | None = None
         self.last_heartbeat: float | None = None
         self.last_reading: SensorReading | None = None
@@ -122,6 +124,15 @@ class Telemetry:
             mavlink.MAV_LANDED_STATE_IN_AIR,
             mavlink.MAV_LANDED_STATE_TAKEOFF,
             mavlink.MAV_LANDED_STATE_LANDING,
+        )
+
+    @property
+    def ready(self) -> bool:
+        """A 3D GPS fix, a position and a home: what arming and a mission need."""
+        return (
+            self.gps_fix_type >= mavlink.GPS_FIX_TYPE_3D_FIX
+            and self.position is not None
+            and self.home is not None
         )
 
     @property
@@ -183,6 +194,9 @@ class Telemetry:
     def _on_global_position_int(self, msg, now: float) -> None:
         self.position = Position(msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1000.0,
                                  msg.alt / 1000.0, msg.time_boot_ms, now)  # fmt: skip
+
+    def _on_gps_raw_int(self, msg, now: float) -> None:
+        self.gps_fix_type, self.satellites = msg.fix_type, msg.satellites_visible
 
     def _on_home_position(self, msg, now: float) -> None:
         self.home = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
