@@ -1,0 +1,156 @@
+"""One vehicle's MAVLink 2 link: a UDP socket, pymavlink's encoder and parser, and
+fault injection.
+
+By default the endpoint listens on its own port and answers whichever address last sent
+to it (as ArduPilot SITL does); with `out` set it sends to a fixed ground-station address
+instead. `loss` drops each datagram in each direction with that probability and
+`latency_s` delays it. Non-MAVLink bytes, bad CRCs and unknown message ids are counted
+and dropped; nothing a peer sends can raise out of `receive`.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import socket
+import time
+from collections import deque
+from dataclasses import dataclass
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+AUTOPILOT_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1
+
+
+@dataclass
+class Counters:
+    rx_packets: int = 0
+    rx_messages: int = 0
+    tx_packets: int = 0
+    dropped_rx: int = 0
+    dropped_tx: int = 0
+    bad_bytes: int = 0
+    crc_errors: int = 0
+    unknown_ids: int = 0
+    other_errors: int = 0
+
+    def summary(self) -> str:
+        return " ".join(f"{k}={v}" for k, v in self.__dict__.items())
+
+
+class Endpoint:
+    """UDP + MAVLink for one system id; `mav` is the pymavlink encoder to send with."""
+
+    def __init__(
+        self,
+        sysid: int,
+        bind: tuple[str, int] | None,
+        out: tuple[str, int] | None = None,
+        loss: float = 0.0,
+        latency_s: float = 0.0,
+        rng: random.Random | None = None,
+    ) -> None:
+        self.sysid = sysid
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        if bind is not None:
+            self.sock.bind(bind)
+        self.out = out
+        self.peer: tuple[str, int] | None = out
+        self.loss = loss
+        self.latency_s = latency_s
+        self.rng = rng or random.Random(sysid)
+        self.counters = Counters()
+        self._outbox: deque[tuple[float, bytes]] = deque()
+        self._inbox: deque[tuple[float, bytes, tuple[str, int]]] = deque()
+        # pymavlink writes every packed message to `file`; we are that file.
+        self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=AUTOPILOT_COMPONENT)
+        self.mav.robust_parsing = True
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return self.sock.getsockname()
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def close(self) -> None:
+        self.sock.close()
+
+    # pymavlink's MAVLink.send() calls this with each packed message.
+    def write(self, buf: bytes) -> None:
+        if self.peer is None:
+            return  # nobody to talk to yet, as a SITL vehicle before its first packet
+        if self.loss and self.rng.random() < self.loss:
+            self.counters.dropped_tx += 1
+            return
+        if self.latency_s:
+            self._outbox.append((time.monotonic() + self.latency_s, bytes(buf)))
+        else:
+            self._send(bytes(buf))
+
+    def _send(self, buf: bytes) -> None:
+        if self.peer is None:
+            return
+        try:
+            self.sock.sendto(buf, self.peer)
+            self.counters.tx_packets += 1
+        except OSError:
+            # A ground station that went away (ICMP port unreachable) is not our error.
+            self.counters.dropped_tx += 1
+
+    def flush(self, now: float) -> None:
+        """Send delayed datagrams whose time has come."""
+        while self._outbox and self._outbox[0][0] <= now:
+            self._send(self._outbox.popleft()[1])
+
+    def next_due(self) -> float | None:
+        due = [q[0][0] for q in (self._outbox, self._inbox) if q]
+        return min(due) if due else None
+
+    def receive(self, now: float) -> list[mavlink.MAVLink_message]:
+        """Read every waiting datagram and return the valid messages now due."""
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                continue  # e.g. ICMP unreachable reported on a UDP socket
+            self.counters.rx_packets += 1
+            if self.loss and self.rng.random() < self.loss:
+                self.counters.dropped_rx += 1
+                continue
+            self._inbox.append((now + self.latency_s, data, addr))
+        messages: list[mavlink.MAVLink_message] = []
+        while self._inbox and self._inbox[0][0] <= now:
+            _, data, addr = self._inbox.popleft()
+            messages.extend(self._parse(data, addr))
+        return messages
+
+    def _parse(self, data: bytes, addr: tuple[str, int]) -> list[mavlink.MAVLink_message]:
+        try:
+            parsed = self.mav.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some malformed input even when robust
+            self.counters.other_errors += 1
+            return []
+        good = []
+        for m in parsed:
+            kind = m.get_type()
+            if kind == "BAD_DATA":
+                reason = str(getattr(m, "reason", ""))
+                if "CRC" in reason:
+                    self.counters.crc_errors += 1
+                elif "prefix" in reason:
+                    self.counters.bad_bytes += len(m.data)
+                else:
+                    self.counters.other_errors += 1
+            elif kind.startswith("UNKNOWN_"):
+                self.counters.unknown_ids += 1
+            else:
+                good.append(m)
+        if good and self.out is None:
+            self.peer = addr  # answer whoever spoke last
+        self.counters.rx_messages += len(good)
+        return good

@@ -1,0 +1,256 @@
+"""The mission protocol, vehicle side, and what makes a mission item acceptable.
+
+`MissionServer` answers uploads (MISSION_COUNT, then MISSION_REQUEST[_INT] per item, then
+MISSION_ACK), downloads (MISSION_REQUEST_LIST), MISSION_CLEAR_ALL and MISSION_SET_CURRENT,
+re-requests the expected item on timeouts and on out-of-order items, and only replaces the
+vehicle's mission once a whole upload is accepted. `ItemChecker` turns a received item
+into a `MissionItem` with a local target, or names the MAV_MISSION_RESULT that rejects it
+(unsupported command or frame, outside the geofence, above the altitude limit).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sim_stub import personality as pm
+from sim_stub.vehicle import (
+    MISSION_COMMANDS,
+    NAV_LAND,
+    NAV_TAKEOFF,
+    NAV_WAYPOINT,
+    MissionItem,
+    Vehicle,
+)
+from vehicle_io.geodesy import GeoFrame
+
+MISSION = mavlink.MAV_MISSION_TYPE_MISSION
+RELATIVE_FRAMES = {mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
+AMSL_FRAMES = {mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT}
+MAX_ITEMS = 700  # ArduCopter's default storage on SITL is of this order
+MAX_RETRIES = 5
+
+
+@dataclass(frozen=True)
+class ItemChecker:
+    """The operating area: the field domain grown by `margin_m`, up to `max_alt_m`."""
+
+    geo: GeoFrame
+    margin_m: float
+    max_alt_m: float
+
+    def check(self, m, personality: pm.Personality) -> tuple[MissionItem | None, int]:
+        """A received MISSION_ITEM_INT or MISSION_ITEM -> (item, MAV_MISSION_ACCEPTED) or
+        (None, the error result)."""
+        if m.get_type() == "MISSION_ITEM_INT":
+            x, y = int(m.x), int(m.y)
+        else:  # MISSION_ITEM carries degrees as floats
+            x = 0 if not math.isfinite(m.x) else round(m.x * 1e7)
+            y = 0 if not math.isfinite(m.y) else round(m.y * 1e7)
+        item = MissionItem(
+            m.seq, m.frame, m.command, m.current, m.autocontinue,
+            m.param1, m.param2, m.param3, m.param4, x, y, m.z, MISSION,
+        )
+        if personality is pm.ARDUPILOT and m.seq == 0:
+            return item, mavlink.MAV_MISSION_ACCEPTED  # home: ArduPilot keeps its own
+        if m.command not in MISSION_COMMANDS:
+            return None, mavlink.MAV_MISSION_UNSUPPORTED
+        positional = m.command in (NAV_WAYPOINT, NAV_LAND, NAV_TAKEOFF) or m.command in (
+            mavlink.MAV_CMD_NAV_LOITER_UNLIM, mavlink.MAV_CMD_NAV_LOITER_TIME,
+        )
+        if not positional:
+            return item, mavlink.MAV_MISSION_ACCEPTED
+        if m.frame not in RELATIVE_FRAMES | AMSL_FRAMES:
+            return None, mavlink.MAV_MISSION_UNSUPPORTED_FRAME
+        east = north = None
+        if x != 0 or y != 0:
+            lat, lon = x / 1e7, y / 1e7
+            if not -90 <= lat <= 90:
+                return None, mavlink.MAV_MISSION_INVALID_PARAM5_X
+            if not -180 <= lon <= 180:
+                return None, mavlink.MAV_MISSION_INVALID_PARAM6_Y
+            dx, dy = self.geo.from_geodetic(lat, lon)
+            dx, dy = float(dx), float(dy)
+            m_unit = self.margin_m / self.geo.metres_per_unit
+            # x is latitude (north, domain y) and y longitude (east, domain x).
+            if not self.geo.y_range[0] - m_unit <= dy <= self.geo.y_range[1] + m_unit:
+                return None, mavlink.MAV_MISSION_INVALID_PARAM5_X
+            if not self.geo.x_range[0] - m_unit <= dx <= self.geo.x_range[1] + m_unit:
+                return None, mavlink.MAV_MISSION_INVALID_PARAM6_Y
+            e, n = self.geo.to_enu(dx, dy)
+            east, north = float(e), float(n)
+        z = float(m.z) if math.isfinite(m.z) else 0.0
+        up = z if m.frame in RELATIVE_FRAMES else z - self.geo.alt0
+        if up > self.max_alt_m or (m.command != NAV_LAND and up < 0):
+            return None, mavlink.MAV_MISSION_INVALID_PARAM7
+        keep_alt = m.command == NAV_LAND or (m.frame in RELATIVE_FRAMES and z == 0.0)
+        item.target = (east, north, None if keep_alt else up)
+        return item, mavlink.MAV_MISSION_ACCEPTED
+
+
+@dataclass
+class _Upload:
+    peer: tuple[int, int]
+    count: int
+    items: list[MissionItem]
+    last_tx: float
+    retries: int = 0
+
+
+class MissionServer:
+    """Server side of the mission protocol for one vehicle."""
+
+    def __init__(
+        self,
+        mav: mavlink.MAVLink,
+        vehicle: Vehicle,
+        checker: ItemChecker,
+        home_item: Callable[[], MissionItem],
+        on_change: Callable[[], None],
+        text: Callable[[str], None],
+    ) -> None:
+        self.mav = mav
+        self.vehicle = vehicle
+        self.p = vehicle.personality
+        self.checker = checker
+        self.home_item = home_item
+        self.on_change = on_change  # the current item or the mission changed
+        self.text = text
+        self.upload: _Upload | None = None
+        self._last_done: tuple[tuple[int, int], int] | None = None  # (peer, count)
+
+    # ---- helpers ------------------------------------------------------------------
+
+    def _ack(self, peer: tuple[int, int], result: int, mission_type: int = MISSION) -> None:
+        self.mav.mission_ack_send(peer[0], peer[1], result, mission_type)
+
+    def _request(self, up: _Upload, now: float) -> None:
+        seq = len(up.items)
+        if self.p.request_int:
+            self.mav.mission_request_int_send(up.peer[0], up.peer[1], seq, MISSION)
+        else:
+            self.mav.mission_request_send(up.peer[0], up.peer[1], seq, MISSION)
+        up.last_tx = now
+
+    def download_items(self) -> list[MissionItem]:
+        if self.p is pm.ARDUPILOT:
+            return [self.home_item(), *self.vehicle.mission[1:]]
+        return list(self.vehicle.mission)
+
+    # ---- protocol -----------------------------------------------------------------
+
+    def handle(self, m, now: float) -> bool:
+        """Process one message if it belongs to the mission protocol."""
+        kind = m.get_type()
+        peer = (m.get_srcSystem(), m.get_srcComponent())
+        mission_type = getattr(m, "mission_type", MISSION)
+        if kind in ("MISSION_COUNT", "MISSION_REQUEST_LIST", "MISSION_CLEAR_ALL") and (
+            mission_type != MISSION
+        ):
+            self._ack(peer, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)
+            return True
+        if kind == "MISSION_COUNT":
+            self._on_count(m, peer, now)
+        elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            self._on_item(m, peer, now)
+        elif kind == "MISSION_REQUEST_LIST":
+            self.mav.mission_count_send(peer[0], peer[1], len(self.download_items()), MISSION)
+        elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            self._on_request(m, peer, kind == "MISSION_REQUEST_INT")
+        elif kind == "MISSION_CLEAR_ALL":
+            self.upload = None
+            self.vehicle.replace_mission([])
+            self._ack(peer, mavlink.MAV_MISSION_ACCEPTED)
+            self.on_change()
+        elif kind == "MISSION_SET_CURRENT":
+            if self.vehicle.set_current(m.seq):
+                self.on_change()
+            else:
+                self.text(f"Mission seq {m.seq} out of range")
+        elif kind == "MISSION_ACK":
+            pass  # the end of a download: nothing to do
+        else:
+            return False
+        return True
+
+    def _on_count(self, m, peer: tuple[int, int], now: float) -> None:
+        if self.upload is not None and self.upload.peer != peer:
+            self._ack(peer, mavlink.MAV_MISSION_DENIED)  # one uploader at a time
+            return
+        if m.count == 0:
+            self.upload = None
+            self.vehicle.replace_mission([])
+            self._ack(peer, mavlink.MAV_MISSION_ACCEPTED)
+            self.on_change()
+            return
+        if m.count > MAX_ITEMS:
+            self.upload = None
+            self._ack(peer, mavlink.MAV_MISSION_NO_SPACE)
+            return
+        self.upload = _Upload(peer, m.count, [], now)
+        self._request(self.upload, now)
+
+    def _on_item(self, m, peer: tuple[int, int], now: float) -> None:
+        up = self.upload
+        if up is None or up.peer != peer:
+            if self._last_done == (peer, m.seq + 1):
+                self._ack(peer, mavlink.MAV_MISSION_ACCEPTED)  # our ACK was lost
+            return
+        if m.seq != len(up.items):
+            self._request(up, now)  # not the one we asked for: ask again
+            return
+        item, result = self.checker.check(m, self.p)
+        if item is None:
+            self.upload = None  # the old mission stays
+            self._ack(peer, result)
+            name = mavlink.enums["MAV_MISSION_RESULT"][result].name
+            self.text(f"Mission item {m.seq} rejected: {name}")
+            return
+        up.items.append(item)
+        up.retries = 0
+        if len(up.items) < up.count:
+            self._request(up, now)
+            return
+        self.upload = None
+        self._last_done = (peer, up.count)
+        self.vehicle.replace_mission(up.items)
+        self._ack(peer, mavlink.MAV_MISSION_ACCEPTED)
+        self.on_change()
+
+    def _on_request(self, m, peer: tuple[int, int], as_int: bool) -> None:
+        items = self.download_items()
+        if not 0 <= m.seq < len(items):
+            self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE)
+            return
+        it = items[m.seq]
+        current = 1 if m.seq == self.vehicle.current else 0
+        if as_int:
+            self.mav.mission_item_int_send(
+                peer[0], peer[1], it.seq, it.frame, it.command, current, it.autocontinue,
+                it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, MISSION,
+            )
+        else:
+            self.mav.mission_item_send(
+                peer[0], peer[1], it.seq, it.frame, it.command, current, it.autocontinue,
+                it.param1, it.param2, it.param3, it.param4, it.x / 1e7, it.y / 1e7, it.z,
+                MISSION,
+            )
+
+    def tick(self, now: float) -> None:
+        """Re-request the expected item after the personality's timeout; give up after
+        MAX_RETRIES, keeping the old mission."""
+        up = self.upload
+        if up is None or now - up.last_tx < self.p.retry_s:
+            return
+        if up.retries >= MAX_RETRIES:
+            self.upload = None
+            self._ack(up.peer, mavlink.MAV_MISSION_OPERATION_CANCELLED)
+            self.text("Mission upload timed out")
+            return
+        up.retries += 1
+        self._request(up, now)
+
+
