@@ -55,6 +55,8 @@ NAN = math.nan
 class Vehicle:
     """A connected vehicle: telemetry, commands and the mission protocol (see module doc)."""
 
+    DRAIN_AFTER_EVENT = 20
+
     def __init__(self, link: Link, target_system: int, heartbeat: Any,
                  sensor_name: str | None = None) -> None:  # fmt: skip
         """Use `Vehicle.connect`; this wraps a link that already heard `heartbeat`."""
@@ -122,11 +124,17 @@ class Vehicle:
     def poll(self, timeout: float = 0.0) -> list[Event]:
         """Pump received messages into `telemetry` for up to `timeout` seconds and return
         the events since the last call (`Reached`, `SensorReading`, `ModeChanged`,
-        `ArmedChanged`, `StatusText`, `Rebooted`). Returns as soon as there is an event;
-        with timeout 0 it only drains what is already buffered."""
+        `ArmedChanged`, `StatusText`, `Rebooted`). Returns soon after the first event: it
+        then reads only what is already waiting, at most `DRAIN_AFTER_EVENT` messages, so
+        a busy link cannot hold an event back. With timeout 0 it never waits."""
         deadline = time.monotonic() + timeout
-        while True:
-            msg = self.link.recv(max(0.0, deadline - time.monotonic()) if not self._events else 0)
+        drained = 0
+        while not self._events or drained < self.DRAIN_AFTER_EVENT:
+            if self._events:
+                drained += 1
+                msg = self.link.recv(0)
+            else:
+                msg = self.link.recv(max(0.0, deadline - time.monotonic()))
             if msg is None:
                 break
             self._dispatch(msg)
@@ -264,21 +272,27 @@ class Vehicle:
             self.run(SetCurrentMessageTx(self.link, self.target_system, self.target_component,
                                          seq))  # fmt: skip
 
-    def rtl(self) -> None:
-        """Return to launch (MAV_CMD_NAV_RETURN_TO_LAUNCH, or the RTL mode if unsupported)."""
-        self._command_or_mode(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, "rtl")
+    def rtl(self, wait: bool = True, timeout: float = 5.0) -> None:
+        """Return to launch (MAV_CMD_NAV_RETURN_TO_LAUNCH, or the RTL mode if unsupported);
+        with `wait`, until the HEARTBEAT shows the RTL mode (not until it has landed: see
+        `wait_landed`)."""
+        self._command_or_mode(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, "rtl", wait, timeout)
 
-    def land(self) -> None:
-        """Land where it is (MAV_CMD_NAV_LAND, or the LAND mode if unsupported)."""
-        self._command_or_mode(mavlink.MAV_CMD_NAV_LAND, "land")
+    def land(self, wait: bool = True, timeout: float = 5.0) -> None:
+        """Land where it is (MAV_CMD_NAV_LAND, or the LAND mode if unsupported); with
+        `wait`, until the HEARTBEAT shows the LAND mode."""
+        self._command_or_mode(mavlink.MAV_CMD_NAV_LAND, "land", wait, timeout)
 
-    def _command_or_mode(self, command: int, role: str) -> None:
+    def _command_or_mode(self, command: int, role: str, wait: bool, timeout: float) -> None:
         try:
             self.command(command, 0, 0, 0, NAN, 0, 0, 0)
         except CommandError as e:
             if e.result != mavlink.MAV_RESULT_UNSUPPORTED:
                 raise
             self.set_mode(role, wait=False)
+        if wait:
+            name = self.autopilot.mode_name(role)
+            self.wait_until(lambda t: t.mode == name, timeout, f"mode {name}")
 
     def wait_landed(self, timeout: float = 300.0) -> None:
         """Pump until EXTENDED_SYS_STATE says ON_GROUND (or the vehicle disarms)."""
