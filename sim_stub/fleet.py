@@ -7,7 +7,9 @@ sockets are still served, and `stats()` says how far simulated time lagged.
 
 from __future__ import annotations
 
+import os
 import selectors
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -16,6 +18,7 @@ from sim_stub.simvehicle import SimVehicle
 
 MAX_CATCHUP_STEPS = 20
 MAX_IDLE_S = 0.05
+DEBUG = bool(os.environ.get("GPHT_STUB_DEBUG"))  # print every received message
 
 
 @dataclass
@@ -90,6 +93,8 @@ class Fleet:
 
 def _deliver(v: SimVehicle, now: float) -> None:
     for m in v.ep.receive(now):
+        if DEBUG:
+            print(f"rx {v.sysid}: {m}", file=sys.stderr, flush=True)
         try:
             v.handle(m, now)
         except Exception:  # a well-formed message with nonsense fields must not stop us

@@ -57,6 +57,11 @@ class StubConfig:
     fence_margin_m: float = 20.0
 
 
+def _int(x: float, default: int = 0) -> int:
+    """An integer parameter of a command; MAVSDK sends NaN for the unused ones."""
+    return int(x) if math.isfinite(x) else default
+
+
 class Stream:
     """A periodic message: due when both its simulated and its wall interval have passed."""
 
@@ -343,7 +348,11 @@ class SimVehicle:
         if handler is None:
             self._ack(m, cmd, UNSUPPORTED)
             return
-        result, after = handler(p, (lat, lon, z, frame, has_pos)), None
+        try:
+            result, after = handler(p, (lat, lon, z, frame, has_pos)), None
+        except (ValueError, OverflowError):  # parameters that make no sense
+            self._ack(m, cmd, mavlink.MAV_RESULT_DENIED)
+            return
         if isinstance(result, tuple):
             result, after = result
         self._ack(m, cmd, result)
@@ -351,7 +360,7 @@ class SimVehicle:
             after()  # messages that answer a request follow their ACK
 
     def _cmd_arm(self, p, _pos) -> int:
-        force = int(p[1]) == FORCE_ARM
+        force = _int(p[1]) == FORCE_ARM
         if p[0] >= 0.5:
             if not self.has_fix and not force:
                 self.text("PreArm: GPS: no 3D fix", mavlink.MAV_SEVERITY_CRITICAL)
@@ -383,7 +392,7 @@ class SimVehicle:
         return ACCEPTED
 
     def _cmd_mode(self, p, _pos) -> int:
-        mode = self.p.mode_from_command(p[0], p[1], p[2])
+        mode = self.p.mode_from_command(_int(p[0]), _int(p[1]), _int(p[2]))
         return DENIED if mode is None else self._set_mode(mode)
 
     def _cmd_takeoff(self, p, pos) -> int:
@@ -394,12 +403,13 @@ class SimVehicle:
         return ACCEPTED if self.v.takeoff(alt) else FAILED
 
     def _cmd_mission_start(self, p, _pos) -> int:
-        if p[0] >= self.p.first_seq and int(p[0]) < len(self.v.mission):
-            self.v.current = int(p[0])
+        first = _int(p[0], -1)
+        if first >= self.p.first_seq and first < len(self.v.mission):
+            self.v.current = first
         return ACCEPTED if self.v.start_mission() else FAILED
 
     def _cmd_set_current(self, p, _pos):
-        if not self.v.set_current(int(p[0])):
+        if not self.v.set_current(_int(p[0], -1)):
             return FAILED
         return ACCEPTED, self.send_mission_current
 
@@ -421,12 +431,12 @@ class SimVehicle:
             up = self.v.pos[2]
         if up > self.cfg.max_alt_m:
             return DENIED
-        if p[0] > 0:
+        if math.isfinite(p[0]) and p[0] > 0:
             self.v.speed_override = p[0]
         return ACCEPTED if self.v.reposition(e, n, up) else FAILED
 
     def _cmd_request_message(self, p, _pos):
-        send = self.on_demand.get(int(p[0]))
+        send = self.on_demand.get(_int(p[0], -1))
         return (ACCEPTED, send) if send else UNSUPPORTED
 
     def _cmd_capabilities(self, p, _pos):
@@ -436,21 +446,21 @@ class SimVehicle:
         return ACCEPTED, self.send_home
 
     def _cmd_interval(self, p, _pos) -> int:
-        stream = self.streams.get(int(p[0]))
+        stream = self.streams.get(_int(p[0], -1))
         if stream is None:
             return UNSUPPORTED
-        us = p[1]
+        us = p[1] if math.isfinite(p[1]) else 0.0
         if us < 0:
             stream.interval = 0.0
         elif us == 0:
-            stream.interval = self.defaults[int(p[0])]
+            stream.interval = self.defaults[_int(p[0])]
         else:
             stream.interval = us / 1e6
         stream.next_sim = stream.next_wall = 0.0
         return ACCEPTED
 
     def _cmd_speed(self, p, _pos) -> int:
-        if p[1] <= 0:
+        if not math.isfinite(p[1]) or p[1] <= 0:
             return DENIED
         self.v.speed_override = p[1]
         return ACCEPTED

@@ -1,0 +1,87 @@
+"""Helpers for tests and benchmarks that run the stub as a real subprocess.
+
+`StubProcess` starts `python -m sim_stub ...` on free loopback ports, waits for its
+readiness lines, and stops it by its pid (SIGTERM, then SIGKILL), returning its output.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def free_udp_base(n: int) -> int:
+    """A base port with n consecutive free UDP ports on 127.0.0.1."""
+    for _ in range(200):
+        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        probe.bind(("127.0.0.1", 0))
+        base = probe.getsockname()[1]
+        probe.close()
+        if base + n > 65535:
+            continue
+        socks = []
+        try:
+            for i in range(n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + i))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free UDP port range")
+
+
+class StubProcess:
+    """A running stub; `lines` collects its stdout as it arrives."""
+
+    def __init__(self, *args: str, vehicles: int = 1, timeout: float = 20.0) -> None:
+        self.port = free_udp_base(vehicles)
+        cmd = [sys.executable, "-m", "sim_stub", "--vehicles", str(vehicles),
+               "--port", str(self.port), *args]
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        self.proc = subprocess.Popen(
+            cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
+        )
+        self.lines: list[str] = []
+        self._ready = threading.Event()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+        if not self._ready.wait(timeout):
+            self.stop()
+            raise RuntimeError("stub did not become ready:\n" + "".join(self.lines))
+        self.vehicles = [ln.split() for ln in self.lines if ln.startswith("vehicle ")]
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line)
+            if line.startswith("stub ready"):
+                self._ready.set()
+        self._ready.set()  # EOF: the process died; let the waiter see it
+
+    def home(self, sysid: int = 1) -> tuple[float, float, float]:
+        parts = self.vehicles[sysid - 1]
+        i = parts.index("home")
+        return float(parts[i + 1]), float(parts[i + 2]), float(parts[i + 3])
+
+    def stop(self, timeout: float = 10.0) -> tuple[int, str]:
+        """SIGTERM by pid, SIGKILL if it lingers; returns (exit status, all output)."""
+        if self.proc.poll() is None:
+            os.kill(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                os.kill(self.proc.pid, signal.SIGKILL)
+                self.proc.wait()
+        self._reader.join(5)
+        return self.proc.returncode, "".join(self.lines)
