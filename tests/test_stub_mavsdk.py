@@ -103,7 +103,8 @@ def test_fly_mission_raw(stub):
             assert len(down) == len(items)
             first = 1 if stub.personality == "ardupilot" else 0
             for a, b in zip(items[first:], down[first:], strict=True):
-                assert (a.seq, a.frame, a.command, a.x, a.y) == (b.seq, b.frame, b.command, b.x, b.y)
+                key = ("seq", "frame", "command", "x", "y")
+                assert [getattr(a, k) for k in key] == [getattr(b, k) for k in key]
                 assert b.z == pytest.approx(a.z)
             async for pos in tel.subscribe_position():
                 assert pos.relative_altitude_m == pytest.approx(ALT, abs=1.0)
