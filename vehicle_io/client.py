@@ -295,11 +295,15 @@ class Vehicle:
             self.wait_until(lambda t: t.mode == name, timeout, f"mode {name}")
 
     def wait_landed(self, timeout: float = 300.0) -> None:
-        """Pump until EXTENDED_SYS_STATE says ON_GROUND (or the vehicle disarms)."""
-        self.wait_until(
-            lambda t: t.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND or t.armed is False,
-            timeout, "landed",
-        )  # fmt: skip
+        """Pump until EXTENDED_SYS_STATE says ON_GROUND, or, for a vehicle that never
+        reports a landed state, until it disarms (both autopilots disarm after landing)."""
+
+        def landed(t: Telemetry) -> bool:
+            if t.landed_state == mavlink.MAV_LANDED_STATE_UNDEFINED:
+                return t.armed is False
+            return t.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+
+        self.wait_until(landed, timeout, "landed")
 
     # --- missions ------------------------------------------------------------------------
     def waypoint_mission(self, points: Iterable[Sequence[float]],

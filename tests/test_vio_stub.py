@@ -1,0 +1,227 @@
+"""vehicle_io against the real stub fleet (`python -m sim_stub` subprocesses on loopback).
+
+One stub process per personality serves the whole module: vehicle 1 for connection
+tests, vehicle 2 for a full flight, vehicle 3 for a rejected mission (a stub vehicle
+answers whoever spoke last, so each test talks to its own vehicle). Every process is
+stopped by its pid in the fixture's finalizer.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+from planner.scenario import load
+from vehicle_io.autopilot import ARDUPILOT, PX4
+from vehicle_io.client import Vehicle
+from vehicle_io.errors import MissionRejectedError, NoHeartbeatError, WrongSystemIdError
+from vehicle_io.geodesy import GeoFrame
+from vehicle_io.items import waypoint_seq
+from vehicle_io.mav import mavlink
+from vehicle_io.telemetry import Reached
+
+REPO = Path(__file__).resolve().parent.parent
+CONFIG = REPO / "missions" / "paper.toml"
+VEHICLES = 3
+SPEEDUP = 20.0
+ALT = 20.0
+
+
+def _free_udp_base(n: int) -> int:
+    for _ in range(100):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.bind(("127.0.0.1", 0))
+            base = probe.getsockname()[1]
+        socks: list[socket.socket] = []
+        try:
+            for i in range(n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + i))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free UDP port range on 127.0.0.1")
+
+
+class Stub:
+    """A `gpht stub` subprocess; waits for its "stub ready" line."""
+
+    lines: list[str]
+
+    def __init__(self, personality: str) -> None:
+        self.port = _free_udp_base(VEHICLES)
+        # `python -m sim_stub` is `gpht stub` without the rest of the CLI
+        cmd = [sys.executable, "-m", "sim_stub", "--vehicles", str(VEHICLES),
+               "--port", str(self.port), "--speedup", str(SPEEDUP), "--config", str(CONFIG),
+               "--personality", personality]  # fmt: skip
+        self.proc = subprocess.Popen(
+            cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )  # fmt: skip
+        self.lines: list[str] = []
+        ready = threading.Event()
+
+        def read() -> None:
+            assert self.proc.stdout is not None
+            for line in self.proc.stdout:
+                self.lines.append(line.rstrip())
+                if line.startswith("stub ready"):
+                    ready.set()
+            ready.set()  # EOF: the process ended
+
+        threading.Thread(target=read, daemon=True).start()
+        ready.wait(30)
+        if not any(line.startswith("stub ready") for line in self.lines):
+            self.stop()
+            raise RuntimeError("stub did not start:\n" + "\n".join(self.lines))
+
+    def url(self, sysid: int) -> str:
+        return f"udpout:127.0.0.1:{self.port + sysid - 1}"
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            os.kill(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                os.kill(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(5)
+
+
+@pytest.fixture(scope="module", params=["ardupilot", "px4"])
+def stub(request):
+    s = Stub(request.param)
+    request.addfinalizer(s.stop)
+    s.personality = request.param
+    return s
+
+
+@pytest.fixture(scope="module")
+def geo() -> GeoFrame:
+    return GeoFrame.from_scenario(load(CONFIG))
+
+
+def _points(geo: GeoFrame, xy) -> list[tuple[float, float, float]]:
+    out = []
+    for x, y in xy:
+        lat, lon, _ = geo.to_geodetic(x, y, 0.0)
+        out.append((float(lat), float(lon), ALT))
+    return out
+
+
+@pytest.fixture
+def vehicle_factory():
+    opened: list[Vehicle] = []
+
+    def connect(url: str, sysid: int, **kw) -> Vehicle:
+        v = Vehicle.connect(url, target_system=sysid, timeout=10, sensor_name="FIELD", **kw)
+        opened.append(v)
+        return v
+
+    yield connect
+    for v in opened:
+        v.close()
+
+
+@pytest.mark.timeout(60)
+def test_connect_detects_autopilot(stub, vehicle_factory):
+    v = vehicle_factory(stub.url(1), 1)
+    expected = ARDUPILOT if stub.personality == "ardupilot" else PX4
+    assert v.autopilot is expected
+    assert v.telemetry.last_heartbeat is not None
+    assert v.rate_errors == []
+    assert v.telemetry.armed is False
+    assert v.telemetry.mode == ("STABILIZE" if expected is ARDUPILOT else "LOITER")
+    v.wait_ready(30)
+    pos = v.telemetry.position
+    assert pos is not None and pos.rel_alt == pytest.approx(0.0, abs=0.5)
+    assert v.telemetry.home is not None
+
+
+@pytest.mark.timeout(60)
+def test_wrong_system_id_is_named(stub):
+    url = stub.url(1)
+    with pytest.raises(WrongSystemIdError) as e:
+        Vehicle.connect(url, target_system=3, timeout=2.5)
+    msg = str(e.value)
+    assert msg.startswith("wrong system id: no heartbeat from system 3 on " + url)
+    assert "heard system 1" in msg and "\n" not in msg
+    assert isinstance(e.value, NoHeartbeatError)  # callers may catch both as one
+
+
+@pytest.mark.timeout(120)
+def test_flight(stub, geo, vehicle_factory):
+    """Take off, upload, download equals upload, fly, reached events in order with their
+    readings, set current (skip a waypoint), RTL and land."""
+    v = vehicle_factory(stub.url(2), 2)
+    ap = v.autopilot
+    v.takeoff(ALT)
+    assert v.telemetry.armed and v.telemetry.position.rel_alt >= ALT - 1.0
+
+    pts = _points(geo, [(0.3, 0.3), (0.35, 0.4), (0.6, 0.6), (0.9, 0.9)])
+    items = v.waypoint_mission(pts, acceptance_m=1.0)
+    assert v.upload_mission(items) == len(items)
+
+    down = v.download_mission()
+    if ap.home_is_item0:
+        # ArduPilot reports its own home as item 0, whatever was uploaded there
+        assert down[1:] == items[1:]
+        assert down[0].command == mavlink.MAV_CMD_NAV_WAYPOINT
+    else:
+        assert down == items
+
+    v.start_mission()
+    assert v.telemetry.mode_role == "mission"
+
+    reached: list[Reached] = []
+
+    def wait_reached(n: int) -> None:
+        while len(reached) < n:
+            reached.extend(e for e in v.poll(1.0) if isinstance(e, Reached))
+
+    wait_reached(1)
+    # skip waypoint 2 (index 2): go from waypoint 1 straight to waypoint 3
+    wait_reached(2)
+    v.set_current(waypoint_seq(ap, 3))
+    wait_reached(3)
+
+    assert [r.seq for r in reached] == [waypoint_seq(ap, i) for i in (0, 1, 3)]
+    for r in reached:
+        assert r.reading is not None and r.reading.name == "FIELD"
+        assert r.reading.received <= r.received
+    # each reached event carries a fresh reading, not the previous waypoint's
+    assert len({r.reading.received for r in reached}) == len(reached)
+    assert v.telemetry.pop_reached() is not None  # the queue holds them too
+
+    v.rtl()
+    assert v.telemetry.mode_role == "rtl"
+    v.wait_landed(120)
+    assert v.telemetry.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+
+
+@pytest.mark.timeout(60)
+def test_mission_outside_fence_is_rejected(stub, geo, vehicle_factory):
+    v = vehicle_factory(stub.url(3), 3)
+    good = v.waypoint_mission(_points(geo, [(0.5, 0.5)]), acceptance_m=1.0)
+    v.upload_mission(good)
+    # 2 domain sides east of the field: far outside the fence margin
+    bad = v.waypoint_mission(_points(geo, [(0.5, 0.5), (3.0, 0.5)]), acceptance_m=1.0)
+    with pytest.raises(MissionRejectedError) as e:
+        v.upload_mission(bad)
+    assert e.value.result_name == "MAV_MISSION_INVALID_PARAM6_Y"
+    assert str(e.value) == "mission rejected by system 3: MAV_MISSION_INVALID_PARAM6_Y"
+    # the vehicle kept the old mission
+    kept = v.download_mission()
+    n = 1 if v.autopilot.home_is_item0 else 0
+    assert kept[n:] == good[n:]
