@@ -59,7 +59,8 @@ def _int(lo: int | None = None, hi: int | None = None):
 def _choice(options: tuple[str, ...]):
     def check(key: str, v: Any) -> str:
         if v not in options:
-            raise ScenarioError(f"{key}: unknown value {v!r} (expected one of {', '.join(options)})")
+            expected = ", ".join(options)
+            raise ScenarioError(f"{key}: unknown value {v!r} (expected one of {expected})")
         return v
 
     return check

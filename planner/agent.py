@@ -1,0 +1,197 @@
+"""One agent's part of Algorithm 1, as a step function shared by every driver.
+
+`AgentState` is everything an agent knows; `step(state, point, value, inbox)` takes one
+measurement (and whatever peers sent since the last step), and runs the rest of the
+loop body: GP update, high-intensity map (eq. 8), circles (eq. 9), relocation of the
+remaining plan (III-C), sharing (III-D). The offline simulator (`planner.simulate`)
+and the MAVLink planner process call this same function.
+
+The step does no I/O, reads no clock and draws randomness only from the scenario seed,
+agent and step, so the same state and inputs always give the same result. It updates
+the state in place rather than returning a copy, because copying the GP's
+n x n_test factor every step would cost more than the step itself.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner import hotspots
+from planner.gp import IncrementalGP
+from planner.relocation import relocate
+from planner.scenario import Scenario
+from planner.sharing import Measurement, PeerMessage, average, grid_interpolator, in_range
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """The scenario values one agent needs, with the paper's names."""
+
+    agent: int
+    method: str  # gp (no avoidance) | gpht (the paper's method)
+    seed: int
+    test_points: np.ndarray
+    grid_shape: tuple[int, int]
+    extent: hotspots.Extent
+    alpha: float
+    beta: float
+    noise: float
+    threshold: float
+    r_min: float
+    r_max: float
+    sensitivity: float
+    max_tries: int
+    sharing: str
+    R_c: float
+
+    @classmethod
+    def from_scenario(cls, s: Scenario, agent: int, method: str | None = None) -> AgentConfig:
+        n = s.domain["grid"]
+        (x0, x1), (y0, y1) = s.domain["x"], s.domain["y"]
+        return cls(
+            agent=agent, method=method or s.scenario["method"], seed=s.scenario["seed"],
+            test_points=s.test_points(), grid_shape=(n, n), extent=(x0, x1, y0, y1),
+            alpha=s.gp["alpha"], beta=s.gp["beta"], noise=s.gp["noise"],
+            threshold=s.hotspots["threshold"], r_min=s.hotspots["r_min"],
+            r_max=s.hotspots["r_max"], sensitivity=s.hotspots["sensitivity"],
+            max_tries=s.hotspots["max_tries"], sharing=s.sharing["mode"], R_c=s.sharing["R_c"],
+        )
+
+    @property
+    def lo(self) -> np.ndarray:
+        return np.array([self.extent[0], self.extent[2]])
+
+    @property
+    def hi(self) -> np.ndarray:
+        return np.array([self.extent[1], self.extent[3]])
+
+
+@dataclass
+class AgentState:
+    """What one agent knows: its GP, its remaining plan, and what it has done."""
+
+    config: AgentConfig
+    gp: IncrementalGP
+    plan: np.ndarray  # remaining planned points, (m, 2); plan[0] is the next to visit
+    position: np.ndarray
+    step: int = 0
+    executed: list[tuple[float, float]] = field(default_factory=list)
+    own: list[Measurement] = field(default_factory=list)
+    known: dict[tuple[int, int], Measurement] = field(default_factory=dict)
+    binary_map: np.ndarray | None = None
+    circles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    relocations: int = 0
+    relocation_failures: int = 0
+    peers_met: int = 0
+    seen_messages: set[tuple[int, int]] = field(default_factory=set)
+
+    @property
+    def mean(self) -> np.ndarray:
+        """The agent's estimate M over the test grid."""
+        return self.gp.mean
+
+    @property
+    def var(self) -> np.ndarray:
+        """The diagonal of the agent's posterior covariance S over the test grid."""
+        return self.gp.var
+
+
+def new_agent(config: AgentConfig, plan: np.ndarray, home: np.ndarray) -> AgentState:
+    gp = IncrementalGP(config.test_points, config.alpha, config.beta, config.noise)
+    return AgentState(config=config, gp=gp, plan=np.array(plan, dtype=float),
+                      position=np.array(home, dtype=float))
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What a step changed, for the driver to act on and log."""
+
+    step: int
+    measurement: Measurement
+    plan_changed: bool
+    moved: int
+    failed: int
+    peers: tuple[int, ...]
+    outbox: PeerMessage
+
+
+def _condition(state: AgentState, m: Measurement) -> bool:
+    if m.key in state.known:
+        return False
+    state.known[m.key] = m
+    state.gp.add(np.array([m.x, m.y]), m.value)
+    return True
+
+
+def _apply_peer(state: AgentState, msg: PeerMessage) -> bool:
+    cfg = state.config
+    if msg.sender == cfg.agent or (msg.sender, msg.step) in state.seen_messages:
+        return False
+    if not in_range(state.position, msg.position, cfg.R_c):
+        return False
+    state.seen_messages.add((msg.sender, msg.step))
+    if cfg.sharing == "data":
+        for m in msg.measurements:
+            _condition(state, m)
+    elif cfg.sharing == "average" and msg.mean is not None and msg.var is not None:
+        fused_mean, _ = average(state.mean, state.var, msg.mean, msg.var)
+        state.gp.set_prior_mean(grid_interpolator(fused_mean, cfg.grid_shape, cfg.extent))
+    return True
+
+
+def outbox(state: AgentState) -> PeerMessage:
+    """The message this agent publishes for its neighbours, by sharing mode."""
+    cfg = state.config
+    pos = (float(state.position[0]), float(state.position[1]))
+    if cfg.sharing == "data":
+        return PeerMessage(cfg.agent, state.step, pos, tuple(state.known.values()))
+    if cfg.sharing == "average":
+        return PeerMessage(cfg.agent, state.step, pos, mean=state.mean.copy(),
+                           var=state.var.copy())
+    return PeerMessage(cfg.agent, state.step, pos)
+
+
+def update_map(state: AgentState) -> None:
+    """Eqs. 8 and 9 on the current estimate; circles are reused while the map is unchanged."""
+    cfg = state.config
+    new_map = hotspots.high_intensity_map(state.mean, cfg.grid_shape, cfg.threshold)
+    if cfg.method == "gp":
+        state.binary_map = new_map
+        return
+    if state.binary_map is None or not np.array_equal(new_map, state.binary_map):
+        state.circles = hotspots.detect_circles(
+            new_map, cfg.extent, cfg.r_min, cfg.r_max, cfg.sensitivity
+        )
+    state.binary_map = new_map
+
+
+def step(
+    state: AgentState, point: np.ndarray, value: float, inbox: list[PeerMessage] = ()
+) -> StepResult:
+    """Algorithm 1's loop body for one agent: the agent has reached the head of its plan
+    and read `value` at `point` (where it actually is)."""
+    cfg = state.config
+    point = np.asarray(point, dtype=float)
+    m = Measurement(cfg.agent, state.step, float(point[0]), float(point[1]), float(value))
+    state.own.append(m)
+    state.executed.append((m.x, m.y))
+    state.position = point
+    state.plan = state.plan[1:]
+    _condition(state, m)
+
+    peers = tuple(sorted({msg.sender for msg in inbox if _apply_peer(state, msg)}))
+    state.peers_met += len(peers)
+    update_map(state)
+
+    moved = failed = 0
+    if cfg.method == "gpht" and len(state.circles):
+        rng = np.random.default_rng([cfg.seed, cfg.agent, state.step, 3])
+        r = relocate(state.plan, state.circles, cfg.lo, cfg.hi, rng, cfg.max_tries)
+        moved, failed = int(r.moved.sum()), r.failed
+        state.plan = r.plan
+    state.relocations += moved
+    state.relocation_failures += failed
+    state.step += 1
+    return StepResult(state.step - 1, m, moved > 0, moved, failed, peers, outbox(state))

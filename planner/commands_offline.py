@@ -1,0 +1,149 @@
+"""`gpht sim` and `gpht compare`: the offline experiment of section V.
+
+`sim` runs one seed with one method and prints a table per agent. `compare` runs
+several methods from the same initial plans over N seeds (in parallel processes),
+writes DIR/summary.json with the means over seeds, and draws the paper's figures.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from planner import figures
+from planner.errors import GphtError
+from planner.record import RunRecord
+from planner.scenario import METHODS, load
+from planner.simulate import simulate
+
+SUMMARY_KEYS = ("rmse", "l2_error", "inside_count", "inside_intensity")
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("sim", help="one offline multi-agent run of a scenario")
+    p.add_argument("--config", required=True, help="scenario TOML file")
+    p.add_argument("--method", choices=METHODS, help="override the scenario's method")
+    p.add_argument("--seed", type=int, help="override the scenario's seed")
+    p.add_argument("--out", type=Path, help="also write figures and summary.json here")
+    p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("compare", help="methods side by side over many seeds, with figures")
+    p.add_argument("--config", required=True, help="scenario TOML file")
+    p.add_argument("--seeds", type=int, default=20, help="number of seeds (from the scenario's)")
+    p.add_argument("--methods", default="gp,gpht", help="comma-separated methods to compare")
+    p.add_argument("--out", type=Path, default=Path("runs/compare"), help="output folder")
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes")
+    p.set_defaults(func=cmd_compare)
+
+
+def agent_table(rec: RunRecord, title: str) -> Table:
+    """The per-agent table printed by sim, run and replay."""
+    per = [a.figures(rec.threshold) for a in rec.agents]
+    keys = list(per[0])
+    table = Table(title=title)
+    table.add_column("agent")
+    for k in keys:
+        table.add_column(k, justify="right")
+    fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
+    for a, row in zip(rec.agents, per, strict=True):
+        table.add_row(str(a.agent), *(fmt(row[k]) for k in keys))
+    team = rec.team()
+    table.add_row("team", *(fmt(team.get(k, float("nan"))) for k in keys), style="bold")
+    return table
+
+
+def cmd_sim(args) -> int:
+    s = load(args.config)
+    if args.seed is not None:
+        s = s.with_overrides(scenario={"seed": args.seed})
+    method = args.method or s.scenario["method"]
+    with Progress(TextColumn(f"{s.scenario['name']} {method}"), BarColumn(),
+                  MofNCompleteColumn(), TimeElapsedColumn(), transient=True) as bar:
+        task = bar.add_task("steps", total=s.scenario["n_trn"])
+        rec = simulate(s, method, progress=lambda t: bar.update(task, completed=t))
+    Console().print(agent_table(rec, f"{s.scenario['name']}: {method}, seed {rec.seed}"))
+    if args.out:
+        figures.run_figures(rec, args.out)
+        (args.out / "summary.json").write_text(json.dumps(rec.team(), indent=2))
+    return 0
+
+
+def _run_one(job: tuple[str, int, str]) -> RunRecord:
+    path, seed, method = job
+    s = load(path).with_overrides(scenario={"seed": seed})
+    return simulate(s, method)
+
+
+def summarise(by_method: dict[str, list[RunRecord]]) -> dict[str, dict[str, float]]:
+    """Means over seeds of the team figures, per method, as summary.json holds them."""
+    out = {}
+    for method, recs in by_method.items():
+        teams = [r.team() for r in recs]
+        keys = [k for k in teams[0] if k in SUMMARY_KEYS] + [
+            k for k in teams[0] if k not in SUMMARY_KEYS]
+        out[method] = {k: float(np.mean([t[k] for t in teams])) for k in keys}
+        out[method]["seeds"] = len(recs)
+    return out
+
+
+def cmd_compare(args) -> int:
+    s = load(args.config)
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    for m in methods:
+        if m not in METHODS:
+            raise GphtError(f"--methods: unknown method {m!r} (expected {', '.join(METHODS)})")
+    if args.seeds < 1:
+        raise GphtError(f"--seeds: must be >= 1, got {args.seeds}")
+    seed0 = s.scenario["seed"]
+    jobs = [(str(args.config), seed0 + k, m) for k in range(args.seeds) for m in methods]
+    by_method: dict[str, list[RunRecord]] = {m: [] for m in methods}
+    with Progress(TextColumn("compare"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), transient=True) as bar:
+        task = bar.add_task("runs", total=len(jobs))
+        if args.jobs > 1:
+            with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+                results = []
+                for rec in pool.map(_run_one, jobs):
+                    results.append(rec)
+                    bar.advance(task)
+        else:
+            results = []
+            for job in jobs:
+                results.append(_run_one(job))
+                bar.advance(task)
+    for (_, _, m), rec in zip(jobs, results, strict=True):
+        by_method[m].append(rec)
+
+    summary = summarise(by_method)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    first = by_method["gpht"][0] if "gpht" in by_method else results[0]
+    paths = figures.run_figures(first, args.out) + figures.comparison_figures(by_method, args.out)
+
+    console = Console()
+    table = Table(title=f"{s.scenario['name']}: means over {args.seeds} seeds")
+    table.add_column("method")
+    keys = [*SUMMARY_KEYS, "relocations"]
+    for k in keys:
+        table.add_column(k, justify="right")
+    for m in methods:
+        table.add_row(m, *(f"{summary[m][k]:.4g}" for k in keys))
+    console.print(table)
+    if "gp" in summary:
+        base = summary["gp"]
+        for m in methods:
+            if m == "gp":
+                continue
+            d_in = 100 * (summary[m]["inside_count"] / base["inside_count"] - 1) \
+                if base["inside_count"] else float("nan")
+            d_rmse = 100 * (summary[m]["rmse"] / base["rmse"] - 1)
+            console.print(f"{m} vs gp: inside_count {d_in:+.1f}%, rmse {d_rmse:+.1f}%")
+    console.print(f"wrote {args.out / 'summary.json'} and {len(paths)} figures in {args.out}")
+    return 0

@@ -1,0 +1,171 @@
+r"""The high-intensity map (eq. 8) and the circles that summarise it (eq. 9).
+
+`high_intensity_map` thresholds the GP mean on the test grid. `detect_circles` fits
+circles (x, y, r) to the map with OpenCV's circular Hough transform.
+
+Mapping the paper's MATLAB call onto OpenCV
+-------------------------------------------
+The paper calls `imfindcircles(map, [0.05 0.15] ./ cell, 'Sensitivity', 1)`. MATLAB's
+sensitivity in [0, 1] lowers the accumulator threshold; at 1 it accepts every circle
+that gets any vote, so the overlapping circles tile the whole region. OpenCV's
+`HoughCircles(HOUGH_GRADIENT)` instead takes `param2`, an absolute vote count, and
+`minDist`, a non-maximum suppression distance. We map them as follows:
+
+* radius range: `r_min`, `r_max` in domain units become pixels via the grid spacing;
+* sensitivity s: `param2 = 1 + round((1 - s) * 2 pi r_min_px)`, so s = 1 accepts a
+  centre with a single vote and s = 0 asks for a full r_min circumference of votes;
+* `minDist = 2` pixels, so near-duplicate centres survive, as with MATLAB at s = 1;
+* the map is reflected by r_max pixels at the border first, so a region cut by the
+  domain edge is seen as the half of a blob it is, and lightly blurred so that the
+  gradient directions of a binary image are meaningful.
+
+Because s = 1 yields many overlapping candidates, we then do what MATLAB's metric-based
+ranking does implicitly: keep candidates with at most `max_spill` of their disc outside
+the region, and choose among them greedily (lazy greedy set cover) the ones that add
+the most uncovered region, until a circle adds fewer than `min_gain` cells.
+
+`coverage` measures the result: the share of the region inside some circle, and the
+share of the circles' area (their union, on the grid) that lies outside the region.
+"""
+
+from __future__ import annotations
+
+import heapq
+
+import cv2
+import numpy as np
+
+Extent = tuple[float, float, float, float]  # (x_min, x_max, y_min, y_max) of the grid
+
+
+def high_intensity_map(mean: np.ndarray, shape: tuple[int, int], threshold: float) -> np.ndarray:
+    """Eq. 8: True where the estimate exceeds the threshold, as an image (rows = y)."""
+    return np.asarray(mean).reshape(shape) > threshold
+
+
+def _cell(binary_map: np.ndarray, extent: Extent) -> tuple[float, float]:
+    ny, nx = binary_map.shape
+    return (extent[1] - extent[0]) / (nx - 1), (extent[3] - extent[2]) / (ny - 1)
+
+
+def _disc_kernel(r: int) -> np.ndarray:
+    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+    return (xx * xx + yy * yy <= r * r).astype(np.float32)
+
+
+def _outside_counts(B: np.ndarray, circles_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per circle (rounded to whole pixels): grid cells inside it, and those of them
+    outside the region. One disc-kernel filter per distinct radius, so cost does not
+    grow with the number of candidates."""
+    ny, nx = B.shape
+    # Two channels, filtered together: cells in the image, and cells outside the region.
+    planes = np.dstack([np.ones(B.shape, np.float32), (~B).astype(np.float32)])
+    cx = np.clip(np.rint(circles_px[:, 0]).astype(int), 0, nx - 1)
+    cy = np.clip(np.rint(circles_px[:, 1]).astype(int), 0, ny - 1)
+    r = np.rint(circles_px[:, 2]).astype(int)
+    area = np.zeros(len(r))
+    spill = np.zeros(len(r))
+    for radius in np.unique(r):
+        sel = r == radius
+        f = cv2.filter2D(planes, -1, _disc_kernel(int(radius)), borderType=cv2.BORDER_CONSTANT)
+        area[sel] = f[cy[sel], cx[sel], 0]
+        spill[sel] = f[cy[sel], cx[sel], 1]
+    return area, spill
+
+
+def detect_circles(
+    binary_map: np.ndarray,
+    extent: Extent,
+    r_min: float,
+    r_max: float,
+    sensitivity: float = 1.0,
+    max_spill: float = 0.1,
+    min_gain: int = 3,
+) -> np.ndarray:
+    """Eq. 9: circles approximating the True regions of `binary_map`.
+
+    Returns an array (k, 3) of (x, y, r) in domain units; k = 0 for an empty map.
+    """
+    B = np.asarray(binary_map, dtype=bool)
+    if not B.any():
+        return np.zeros((0, 3))
+    dx, dy = _cell(B, extent)
+    cell = min(dx, dy)
+    r_lo = max(1, int(round(r_min / cell)))
+    r_hi = max(r_lo + 1, int(round(r_max / cell)))
+    param2 = 1 + int(round((1.0 - sensitivity) * 2 * np.pi * r_lo))
+
+    img = cv2.copyMakeBorder(
+        B.astype(np.uint8) * 255, r_hi, r_hi, r_hi, r_hi, cv2.BORDER_REFLECT
+    )
+    img = cv2.GaussianBlur(img, (5, 5), 1.0)
+    found = cv2.HoughCircles(
+        img, cv2.HOUGH_GRADIENT, dp=1, minDist=2, param1=100, param2=param2,
+        minRadius=r_lo, maxRadius=r_hi,
+    )
+    if found is None:
+        return np.zeros((0, 3))
+    cand = found[0].astype(float)
+    cand[:, :2] -= r_hi
+
+    # Keep candidates that stay mostly inside the region.
+    area, outside = _outside_counts(B, cand)
+    cand = cand[(area > 0) & (outside <= max_spill * area)]
+    if len(cand) == 0:
+        return np.zeros((0, 3))
+
+    # Which region cells each kept candidate covers (candidates x region cells).
+    ry, rx = np.nonzero(B)
+    d2 = (rx[None, :] - cand[:, :1]) ** 2 + (ry[None, :] - cand[:, 1:2]) ** 2
+    member = d2 <= cand[:, 2:3] ** 2
+
+    # Lazy greedy set cover: a candidate's gain only shrinks as others are chosen.
+    covered = np.zeros(len(rx), dtype=bool)
+    heap = [(-int(g), k) for k, g in enumerate(member.sum(axis=1))]
+    heapq.heapify(heap)
+    chosen: list[int] = []
+    while heap:
+        _, k = heapq.heappop(heap)
+        gain = int(np.count_nonzero(member[k] & ~covered))
+        if gain < min_gain:
+            continue
+        if heap and gain < -heap[0][0]:
+            heapq.heappush(heap, (-gain, k))
+            continue
+        chosen.append(k)
+        covered |= member[k]
+
+    px = cand[chosen]
+    return np.column_stack([
+        extent[0] + px[:, 0] * dx, extent[2] + px[:, 1] * dy, px[:, 2] * cell
+    ]) if chosen else np.zeros((0, 3))
+
+
+def inside_any(points: np.ndarray, circles: np.ndarray) -> np.ndarray:
+    """Boolean per point: strictly inside at least one circle."""
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    if len(circles) == 0:
+        return np.zeros(len(p), dtype=bool)
+    d2 = np.sum((p[:, None, :] - circles[None, :, :2]) ** 2, axis=-1)
+    return np.any(d2 < circles[None, :, 2] ** 2, axis=1)
+
+
+def coverage(circles: np.ndarray, binary_map: np.ndarray, extent: Extent) -> tuple[float, float]:
+    """(coverage, spill): the share of the region's cells inside some circle, and the
+    share of the cells inside some circle that are not in the region."""
+    B = np.asarray(binary_map, dtype=bool)
+    ny, nx = B.shape
+    xs = np.linspace(extent[0], extent[1], nx)
+    ys = np.linspace(extent[2], extent[3], ny)
+    gx, gy = np.meshgrid(xs, ys)
+    pts = np.column_stack([gx.ravel(), gy.ravel()])
+    c = np.asarray(circles, dtype=float).reshape(-1, 3)
+    if len(c):
+        d2 = np.sum((pts[:, None, :] - c[None, :, :2]) ** 2, axis=-1)
+        in_circle = np.any(d2 <= c[None, :, 2] ** 2, axis=1).reshape(B.shape)
+    else:
+        in_circle = np.zeros_like(B)
+    region = B.sum()
+    cov = float((in_circle & B).sum() / region) if region else 1.0
+    spill = float((in_circle & ~B).sum() / in_circle.sum()) if in_circle.any() else 0.0
+    return cov, spill

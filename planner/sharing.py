@@ -1,0 +1,83 @@
+"""Sharing between agents within the communication radius R_c (section III-D).
+
+Every agent publishes a `PeerMessage` after each step; a receiver applies it only if the
+sender was within R_c of the receiver (the range gate is the receiver's job, so a
+message that arrives from afar is ignored, as a radio would not have carried it).
+
+Modes
+-----
+`none`: nothing is exchanged.
+
+`data`: agents exchange the measurements they know (their own and those they were
+given), each tagged (origin agent, sequence number), and each GP conditions on the union.
+A measurement is applied once however often it arrives. This is the better mode: a GP
+on the union is the exact posterior given everything both agents saw, and a
+measurement costs three numbers on the link.
+
+`average` (eq. 10): the mean vectors are averaged pairwise. Read literally, the
+agent's next own GP update recomputes M from its own data and throws the average away,
+so sharing would change nothing past the step it happens in. We keep it, as prior
+knowledge: the averaged mean becomes the agent's GP prior mean m(x) (bilinear between
+grid cells), and its own measurements are conditioned on top of it. So the neighbour's
+knowledge persists where the agent has no data, and the agent's own data wins where it
+has. (An earlier try kept the average as a fixed additive offset; it froze early,
+poor estimates into the map and made the error worse than not sharing at all.) The
+variance needs no such care: a GP's posterior variance does not depend on its prior
+mean, so S stays the agent's own; the averaged S of eq. 10 is published for logging.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import RegularGridInterpolator
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One reading: taken by agent `origin` as its `seq`-th measurement at (x, y)."""
+
+    origin: int
+    seq: int
+    x: float
+    y: float
+    value: float
+
+    @property
+    def key(self) -> tuple[int, int]:
+        return (self.origin, self.seq)
+
+
+@dataclass(frozen=True)
+class PeerMessage:
+    """What an agent tells its neighbours after a step."""
+
+    sender: int
+    step: int
+    position: tuple[float, float]
+    measurements: tuple[Measurement, ...] = ()
+    mean: np.ndarray | None = None
+    var: np.ndarray | None = None
+
+
+def in_range(a: tuple[float, float] | np.ndarray, b: tuple[float, float] | np.ndarray,
+             R_c: float) -> bool:
+    """Whether two agents at a and b can talk: ||a - b|| <= R_c."""
+    return bool(np.hypot(a[0] - b[0], a[1] - b[1]) <= R_c)
+
+
+def average(mean_i: np.ndarray, var_i: np.ndarray, mean_j: np.ndarray, var_j: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 10: the pairwise average of two agents' mean and variance vectors."""
+    return (mean_i + mean_j) / 2.0, np.maximum((var_i + var_j) / 2.0, 0.0)
+
+
+def grid_interpolator(values: np.ndarray, shape: tuple[int, int],
+                      extent: tuple[float, float, float, float]):
+    """A function of points (m, 2) that is bilinear in `values` laid out on the test grid."""
+    xs = np.linspace(extent[0], extent[1], shape[1])
+    ys = np.linspace(extent[2], extent[3], shape[0])
+    f = RegularGridInterpolator((ys, xs), np.asarray(values).reshape(shape),
+                                bounds_error=False, fill_value=None)
+    return lambda p: f(np.asarray(p, dtype=float).reshape(-1, 2)[:, ::-1])

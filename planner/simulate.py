@@ -1,0 +1,68 @@
+"""The offline multi-agent experiment of section V: every agent flies straight to each
+planned point and reads the true field there exactly (Assumption 4).
+
+`simulate(scenario, method)` runs Algorithm 1 for all agents in lock step and records
+per-step metrics against the truth. Agents hear the messages their neighbours published
+at the previous step, as they would over a radio during the next leg.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from planner import metrics
+from planner.agent import AgentConfig, new_agent, step
+from planner.record import AgentRecord, RunRecord
+from planner.scenario import Scenario, field_of, homes, initial_plans
+
+
+def simulate(
+    s: Scenario,
+    method: str | None = None,
+    progress: Callable[[int], None] | None = None,
+    keep_states: bool = False,
+) -> RunRecord:
+    """Run the scenario offline with `method` (default: the scenario's)."""
+    method = method or s.scenario["method"]
+    g = field_of(s)
+    truth = g(s.test_points())
+    plans = initial_plans(s)
+    starts = homes(s)
+    n_agents, n_trn = plans.shape[:2]
+    agents = [
+        new_agent(AgentConfig.from_scenario(s, i + 1, method), plans[i], starts[i])
+        for i in range(n_agents)
+    ]
+    rmse = np.zeros((n_agents, n_trn))
+    l2 = np.zeros((n_agents, n_trn))
+    values = np.zeros((n_agents, n_trn))
+    inbox: list = []
+    for t in range(n_trn):
+        outbox = []
+        for i, a in enumerate(agents):
+            point = a.plan[0]
+            value = float(g(point))
+            outbox.append(step(a, point, value, inbox).outbox)
+            values[i, t] = value
+            rmse[i, t] = metrics.rmse(truth, a.mean)
+            l2[i, t] = metrics.l2_error(truth, a.mean)
+        inbox = outbox
+        if progress:
+            progress(t + 1)
+    cfg = agents[0].config
+    records = [
+        AgentRecord(
+            agent=a.config.agent, initial_plan=plans[i], executed=np.array(a.executed),
+            values=values[i], rmse=rmse[i], l2=l2[i], mean=a.mean.copy(), var=a.var.copy(),
+            circles=a.circles, relocations=a.relocations,
+            extra={"peers_met": a.peers_met, "relocation_failures": a.relocation_failures},
+        )
+        for i, a in enumerate(agents)
+    ]
+    return RunRecord(
+        method=method, seed=s.scenario["seed"], threshold=cfg.threshold, extent=cfg.extent,
+        grid_shape=cfg.grid_shape, truth=truth, agents=records,
+        states=agents if keep_states else None,
+    )
