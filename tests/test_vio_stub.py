@@ -59,12 +59,12 @@ class Stub:
 
     lines: list[str]
 
-    def __init__(self, personality: str) -> None:
+    def __init__(self, personality: str, *extra: str) -> None:
         self.port = _free_udp_base(VEHICLES)
         # `python -m sim_stub` is `gpht stub` without the rest of the CLI
         cmd = [sys.executable, "-m", "sim_stub", "--vehicles", str(VEHICLES),
                "--port", str(self.port), "--speedup", str(SPEEDUP), "--config", str(CONFIG),
-               "--personality", personality]  # fmt: skip
+               "--personality", personality, *extra]  # fmt: skip
         self.proc = subprocess.Popen(
             cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
@@ -80,7 +80,8 @@ class Stub:
                     ready.set()
             ready.set()  # EOF: the process ended
 
-        threading.Thread(target=read, daemon=True).start()
+        self._reader = threading.Thread(target=read, daemon=True)
+        self._reader.start()
         ready.wait(30)
         if not any(line.startswith("stub ready") for line in self.lines):
             self.stop()
@@ -97,6 +98,7 @@ class Stub:
             except subprocess.TimeoutExpired:
                 os.kill(self.proc.pid, signal.SIGKILL)
                 self.proc.wait(5)
+        self._reader.join(5)  # the stub prints its link counters as it stops
 
 
 @pytest.fixture(scope="module", params=["ardupilot", "px4"])
@@ -225,3 +227,33 @@ def test_mission_outside_fence_is_rejected(stub, geo, vehicle_factory):
     kept = v.download_mission()
     n = 1 if v.autopilot.home_is_item0 else 0
     assert kept[n:] == good[n:]
+
+
+@pytest.fixture(scope="module")
+def lossy_stub(request):
+    s = Stub("px4", "--loss", "0.1", "--seed", "7")
+    request.addfinalizer(s.stop)
+    return s
+
+
+@pytest.mark.timeout(120)
+def test_transfers_survive_packet_loss(lossy_stub, geo, vehicle_factory):
+    """10% loss each way: retries and re-sends (count, requests, last item, commands)
+    still give an accepted upload, a download equal to it and acknowledged commands."""
+    v = vehicle_factory(lossy_stub.url(1), 1, rates_hz={})
+    xy = [(0.1 + 0.1 * i, 0.2 + 0.08 * i) for i in range(8)]
+    items = v.waypoint_mission(_points(geo, xy), acceptance_m=1.0)
+    # short per-step timeouts (loopback), more of them: each loss costs a timeout
+    fast = {"timeout": 0.25, "retries": 12}
+    assert v.upload_mission(items, **fast) == len(items)
+    assert v.download_mission(**fast) == items
+    v.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+              mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 100_000, timeout=0.25,
+              retries=12)  # fmt: skip
+    v.clear_mission(**fast)
+    assert v.download_mission(**fast) == []
+    v.close()
+    lossy_stub.stop()
+    counters = next(line for line in lossy_stub.lines if line.startswith("vehicle 1 link"))
+    fields = dict(kv.split("=") for kv in counters.split()[3:])
+    assert int(fields["dropped_rx"]) + int(fields["dropped_tx"]) > 0  # loss did happen

@@ -45,7 +45,14 @@ from .errors import CommandError, VehicleIOError
 from .items import MissionItem, build_waypoint_mission
 from .link import AUTOPILOT_COMPONENT, DEFAULT_SOURCE_COMPONENT, DEFAULT_SOURCE_SYSTEM, Link
 from .mav import mavlink
-from .mission import ClearTx, DownloadTx, SetCurrentMessageTx, UploadTx
+from .mission import (
+    MISSION_RETRIES,
+    MISSION_TIMEOUT_S,
+    ClearTx,
+    DownloadTx,
+    SetCurrentMessageTx,
+    UploadTx,
+)
 from .telemetry import DEFAULT_RATES_HZ, Event, Telemetry
 from .transaction import Transaction
 
@@ -311,15 +318,23 @@ class Vehicle:
         """`items.build_waypoint_mission` for this vehicle's autopilot and home."""
         return build_waypoint_mission(points, self.autopilot, acceptance_m, self.telemetry.home)
 
-    def upload_mission(self, items: Sequence[MissionItem]) -> int:
+    def upload_mission(self, items: Sequence[MissionItem], *, timeout: float = MISSION_TIMEOUT_S,
+                       retries: int = MISSION_RETRIES) -> int:  # fmt: skip
         """Upload `items` (seq 0..n-1, home first on ArduPilot); returns the count once the
         vehicle answers MISSION_ACK(ACCEPTED). Raises `MissionRejectedError` (error ACK) or
-        `MissionError` (timeout, protocol error)."""
-        return self.run(UploadTx(self.link, self.target_system, self.target_component, items))
+        `MissionError` (timeout, protocol error). `timeout` is per step (devguide: 1.5 s);
+        `retries` is how many timeouts in a row are tolerated."""
+        ids = (self.link, self.target_system, self.target_component)
+        return self.run(UploadTx(*ids, items, timeout=timeout, retries=retries))
 
-    def download_mission(self) -> list[MissionItem]:
+    def download_mission(self, *, timeout: float = MISSION_TIMEOUT_S,
+                         retries: int = MISSION_RETRIES) -> list[MissionItem]:  # fmt: skip
         """The vehicle's current mission, as `MissionItem`s (home first on ArduPilot)."""
-        return self.run(DownloadTx(self.link, self.target_system, self.target_component))
+        ids = (self.link, self.target_system, self.target_component)
+        return self.run(DownloadTx(*ids, timeout=timeout, retries=retries))
 
-    def clear_mission(self) -> None:
-        self.run(ClearTx(self.link, self.target_system, self.target_component))
+    def clear_mission(self, *, timeout: float = MISSION_TIMEOUT_S,
+                      retries: int = MISSION_RETRIES) -> None:  # fmt: skip
+        """MISSION_CLEAR_ALL, confirmed by MISSION_ACK(ACCEPTED)."""
+        ids = (self.link, self.target_system, self.target_component)
+        self.run(ClearTx(*ids, timeout=timeout, retries=retries))

@@ -5,7 +5,8 @@ MISSION_REQUEST (ArduPilot) and we answer every request, repeated ones too, with
 MISSION_ITEM_INT; the upload succeeds only on MISSION_ACK(ACCEPTED) after the last item
 was requested. MISSION_COUNT is re-sent while no request comes; once items flow it is the
 vehicle's job to re-request (devguide), so we only wait, up to `retries` timeouts in a
-row without progress. An error ACK raises `MissionRejectedError` naming the result
+row without progress, except that the last item is re-sent when its ACK does not come.
+An error ACK raises `MissionRejectedError` naming the result
 (e.g. MAV_MISSION_OUT_OF_BOUNDS); the vehicle then keeps its old mission.
 
 Download: MISSION_REQUEST_LIST, MISSION_COUNT, then MISSION_REQUEST_INT(seq) for each
@@ -129,8 +130,18 @@ class UploadTx(_MissionTx):
             )
 
     def tick(self, now: float) -> None:
-        if self._expired(now, "upload") and not self.requested:
+        if not self._expired(now, "upload"):
+            return
+        if not self.requested:
             self._send_count()  # the count (or the first request) was lost
+        elif len(self.requested) == len(self.items):
+            # Every item went out but no ACK came: the last item or the ACK was lost.
+            # Re-sending the last item makes the vehicle accept it or repeat its ACK.
+            # (Mid-transfer we only wait: the vehicle re-requests, and an unrequested
+            # item can draw an error ACK such as MAV_MISSION_INVALID_SEQUENCE.)
+            last = self.items[-1]
+            self.mav.send(last.to_msg(self.target_system, self.target_component,
+                                      current=last.seq == 0))  # fmt: skip
 
 
 class DownloadTx(_MissionTx):
