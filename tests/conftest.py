@@ -1,0 +1,35 @@
+"""Shared fixtures: small scenario files written into a temporary folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+SMALL = """
+[scenario]
+name = "small"
+seed = 1
+agents = 2
+n_trn = 12
+method = "gpht"
+
+[domain]
+grid = 30
+
+[field]
+kind = "paper"
+
+[sharing]
+mode = "data"
+R_c = 0.3
+"""
+
+
+@pytest.fixture
+def small_config(tmp_path: Path) -> Path:
+    p = tmp_path / "small.toml"
+    p.write_text(SMALL)
+    return p

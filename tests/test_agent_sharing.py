@@ -1,0 +1,123 @@
+"""The agent step and the three sharing modes."""
+
+import numpy as np
+
+from planner.agent import AgentConfig, new_agent, step
+from planner.metrics import inside, l2_error, rmse
+from planner.scenario import validate
+from planner.sharing import Measurement, PeerMessage, in_range
+
+
+def scenario(mode="data", R_c=0.3, method="gpht"):
+    return validate({
+        "scenario": {"agents": 2, "n_trn": 10, "method": method, "seed": 4},
+        "domain": {"grid": 25},
+        "sharing": {"mode": mode, "R_c": R_c},
+    })
+
+
+def agent(s, i, plan=None, home=(0.5, 0.5)):
+    plan = np.random.default_rng(i).random((10, 2)) if plan is None else plan
+    return new_agent(AgentConfig.from_scenario(s, i), plan, np.array(home))
+
+
+def test_step_consumes_the_head_of_the_plan_and_conditions_the_gp():
+    s = scenario()
+    a = agent(s, 1)
+    head, rest = a.plan[0].copy(), a.plan[1:].copy()
+    r = step(a, head, 0.7)
+    assert a.gp.n == 1 and a.step == 1 and len(a.plan) == 9
+    assert r.measurement == Measurement(1, 0, head[0], head[1], 0.7)
+    assert a.executed == [(head[0], head[1])]
+    if not r.plan_changed:
+        np.testing.assert_array_equal(a.plan, rest)
+
+
+def test_step_is_deterministic():
+    s = scenario()
+    runs = []
+    for _ in range(2):
+        a = agent(s, 1)
+        for k in range(8):
+            step(a, a.plan[0], 1.8 if k % 2 else -0.3)
+        runs.append((a.plan.copy(), a.mean.copy()))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+
+
+def test_gpht_moves_points_out_of_a_learned_hot_spot_and_gp_does_not():
+    s_ht, s_gp = scenario(method="gpht"), scenario(method="gp")
+    # Readings of 2.0 around (0.5, 0.5) make a hot spot; the rest of the plan sits in it.
+    hot = [np.array([0.5 + dx, 0.5 + dy]) for dx in (-0.03, 0, 0.03) for dy in (-0.03, 0.03)]
+    plan = np.array(hot + [[0.5, 0.5]] * 4)
+    for s in (s_ht, s_gp):
+        a = agent(s, 1, plan=plan)
+        for p in hot:
+            step(a, p, 2.0)
+        if s is s_ht:
+            assert len(a.circles) > 0 and a.relocations > 0
+            assert not np.any(np.all(a.plan == [0.5, 0.5], axis=1))
+        else:
+            assert a.relocations == 0
+            np.testing.assert_array_equal(a.plan, [[0.5, 0.5]] * 4)
+
+
+def test_data_sharing_conditions_on_the_union_once():
+    s = scenario("data")
+    a, b = agent(s, 1), agent(s, 2)
+    rb = step(b, np.array([0.55, 0.5]), 1.0)
+    step(a, np.array([0.5, 0.5]), 0.2, [rb.outbox, rb.outbox])  # a duplicate, too
+    assert a.gp.n == 2
+    assert (2, 0) in a.known
+    # The same measurement arriving again in a later message is not applied again.
+    rb2 = step(b, np.array([0.56, 0.5]), 1.1)
+    step(a, np.array([0.51, 0.5]), 0.3, [rb2.outbox])
+    assert a.gp.n == 4  # own two + b's two, each once
+
+
+def test_range_gate_is_applied_by_the_receiver():
+    s = scenario("data", R_c=0.1)
+    a, b = agent(s, 1), agent(s, 2)
+    far = step(b, np.array([0.95, 0.95]), 1.0)
+    r = step(a, np.array([0.1, 0.1]), 0.0, [far.outbox])
+    assert r.peers == () and a.gp.n == 1
+    assert in_range((0, 0), (0.1, 0), 0.1) and not in_range((0, 0), (0.1001, 0), 0.1)
+
+
+def test_average_sharing_keeps_the_neighbours_estimate_as_prior():
+    s = scenario("average")
+    a, b = agent(s, 1), agent(s, 2)
+    for p, v in [((0.2, 0.2), 1.5), ((0.25, 0.2), 1.5)]:
+        rb = step(b, np.array(p), v)
+    before = a.gp.predict(np.array([[0.22, 0.2]]))[0][0]
+    step(a, np.array([0.3, 0.25]), 0.0, [rb.outbox])
+    # a never measured near (0.22, 0.2) but now predicts about half of b's reading there.
+    after = a.gp.predict(np.array([[0.22, 0.2]]))[0][0]
+    assert before == 0.0 and 0.4 < after < 1.0
+    # ...and it survives a's next own update far away.
+    step(a, np.array([0.8, 0.8]), 0.0)
+    assert abs(a.gp.predict(np.array([[0.22, 0.2]]))[0][0] - after) < 1e-3
+
+
+def test_none_sharing_ignores_peers():
+    s = scenario("none")
+    a, b = agent(s, 1), agent(s, 2)
+    rb = step(b, np.array([0.5, 0.5]), 1.0)
+    assert rb.outbox.measurements == () and rb.outbox.mean is None
+    step(a, np.array([0.5, 0.5]), 0.0, [rb.outbox])
+    assert a.gp.n == 1
+
+
+def test_peer_message_from_self_is_ignored():
+    s = scenario("data")
+    a = agent(s, 1)
+    msg = PeerMessage(1, 0, (0.5, 0.5), (Measurement(1, 99, 0.1, 0.1, 5.0),))
+    step(a, np.array([0.5, 0.5]), 0.0, [msg])
+    assert a.gp.n == 1
+
+
+def test_metrics_on_hand_made_cases():
+    assert rmse(np.array([1.0, 1.0]), np.array([0.0, 2.0])) == 1.0
+    assert l2_error(np.array([3.0, 0.0]), np.array([0.0, 4.0])) == 5.0
+    assert inside(np.array([0.5, 1.0, 1.5, 2.0]), 1.0) == (2, 3.5)
+    assert inside(np.array([]), 1.0) == (0, 0.0)

@@ -1,0 +1,109 @@
+"""IncrementalGP against scikit-learn's exact GP, and its numerical edge cases."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import RBF
+from sklearn.gaussian_process.kernels import ConstantKernel as C
+
+from planner.gp import IncrementalGP
+from planner.scenario import grid_points
+
+
+def sklearn_gp(X, y, alpha, beta, noise):
+    kernel = C(alpha**2, "fixed") * RBF(beta, "fixed")
+    return GaussianProcessRegressor(kernel, alpha=noise, optimizer=None).fit(X, y)
+
+
+@pytest.mark.parametrize("n", [1, 5, 40, 100])
+def test_mean_and_variance_match_sklearn(n):
+    rng = np.random.default_rng(n)
+    T = grid_points((0, 1), (0, 1), 40)
+    X = rng.random((n, 2))
+    y = np.sin(2 * np.pi * X[:, 0]) + np.cos(4 * np.pi * X[:, 1])
+    gp = IncrementalGP(T, alpha=1.0, beta=0.1, noise=1e-6)
+    gp.add_many(X, y)
+    ref = sklearn_gp(X, y, 1.0, 0.1, 1e-6)
+    mean, std = ref.predict(T, return_std=True)
+    assert gp.n == n
+    np.testing.assert_allclose(gp.mean, mean, atol=1e-8)
+    np.testing.assert_allclose(gp.var, std**2, atol=1e-8)
+    m2, v2 = gp.predict(T[:50])
+    np.testing.assert_allclose(m2, mean[:50], atol=1e-8)
+    np.testing.assert_allclose(v2, std[:50] ** 2, atol=1e-8)
+
+
+def test_other_hyperparameters_match_sklearn():
+    rng = np.random.default_rng(7)
+    T = rng.random((300, 2)) * 3
+    X = rng.random((60, 2)) * 3
+    y = rng.normal(size=60)
+    gp = IncrementalGP(T, alpha=2.5, beta=0.4, noise=1e-3)
+    gp.add_many(X, y)
+    mean, std = sklearn_gp(X, y, 2.5, 0.4, 1e-3).predict(T, return_std=True)
+    np.testing.assert_allclose(gp.mean, mean, atol=1e-8)
+    np.testing.assert_allclose(gp.var, std**2, atol=1e-8)
+
+
+def test_prior_is_flat_before_any_measurement():
+    gp = IncrementalGP(grid_points((0, 1), (0, 1), 5), alpha=2.0, beta=0.1)
+    assert gp.n == 0
+    assert np.all(gp.mean == 0) and np.allclose(gp.var, 4.0)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(2, 30), st.floats(0, 1e-9))
+def test_duplicate_and_near_duplicate_points_keep_it_finite(repeats, eps):
+    T = grid_points((0, 1), (0, 1), 10)
+    gp = IncrementalGP(T, alpha=1.0, beta=0.1, noise=1e-6)
+    for k in range(repeats):
+        gp.add(np.array([0.5 + k * eps, 0.5]), 1.0)
+    assert np.all(np.isfinite(gp.mean)) and np.all(np.isfinite(gp.var))
+    assert np.all(gp.var >= 0)
+    # Repeating one reading must not move the mean past it.
+    assert gp.predict(np.array([[0.5, 0.5]]))[0][0] == pytest.approx(1.0, abs=1e-3)
+
+
+def test_exact_duplicates_without_noise_do_not_break_the_factor():
+    gp = IncrementalGP(grid_points((0, 1), (0, 1), 10), alpha=1.0, beta=0.1, noise=0.0)
+    for _ in range(5):
+        gp.add(np.array([0.2, 0.3]), -0.5)
+    assert np.all(np.isfinite(gp.mean))
+
+
+def test_growth_beyond_capacity():
+    T = grid_points((0, 1), (0, 1), 12)
+    rng = np.random.default_rng(3)
+    X, y = rng.random((40, 2)), rng.normal(size=40)
+    gp = IncrementalGP(T, 1.0, 0.2, 1e-4, capacity=4)
+    gp.add_many(X, y)
+    mean, _ = sklearn_gp(X, y, 1.0, 0.2, 1e-4).predict(T, return_std=True)
+    np.testing.assert_allclose(gp.mean, mean, atol=1e-8)
+
+
+def test_full_covariance_small_grid_and_refusal_on_large():
+    T = grid_points((0, 1), (0, 1), 15)
+    rng = np.random.default_rng(0)
+    X, y = rng.random((20, 2)), rng.normal(size=20)
+    gp = IncrementalGP(T, 1.0, 0.15, 1e-6)
+    gp.add_many(X, y)
+    _, cov = sklearn_gp(X, y, 1.0, 0.15, 1e-6).predict(T, return_cov=True)
+    np.testing.assert_allclose(gp.covariance(), cov, atol=1e-8)
+    big = IncrementalGP(grid_points((0, 1), (0, 1), 100), 1.0, 0.1)
+    with pytest.raises(ValueError, match="refusing"):
+        big.covariance()
+
+
+def test_prior_mean_is_a_gp_on_the_residual():
+    T = grid_points((0, 1), (0, 1), 20)
+    rng = np.random.default_rng(4)
+    X, y = rng.random((15, 2)), rng.normal(size=15)
+    prior = lambda p: 0.5 + p[:, 0]  # noqa: E731
+    gp = IncrementalGP(T, 1.0, 0.1, 1e-6)
+    gp.add_many(X[:7], y[:7])
+    gp.set_prior_mean(prior)
+    gp.add_many(X[7:], y[7:])
+    ref = sklearn_gp(X, y - prior(X), 1.0, 0.1, 1e-6)
+    np.testing.assert_allclose(gp.mean, prior(T) + ref.predict(T), atol=1e-8)

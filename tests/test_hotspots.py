@@ -1,0 +1,76 @@
+"""High-intensity map, Hough circles and their coverage."""
+
+import numpy as np
+import pytest
+
+from planner.hotspots import coverage, detect_circles, high_intensity_map, inside_any
+from planner.scenario import grid_points
+from sim_stub.fields import paper
+
+EXTENT = (0.0, 1.0, 0.0, 1.0)
+
+
+def disc_image(n, circles_px):
+    yy, xx = np.mgrid[0:n, 0:n]
+    img = np.zeros((n, n), dtype=bool)
+    for cx, cy, r in circles_px:
+        img |= (xx - cx) ** 2 + (yy - cy) ** 2 <= r * r
+    return img
+
+
+def test_map_thresholds_the_mean_strictly():
+    m = np.array([0.5, 1.0, 1.5, 2.0])
+    np.testing.assert_array_equal(high_intensity_map(m, (2, 2), 1.0), [[False, False],
+                                                                       [True, True]])
+
+
+def test_empty_map_gives_no_circles():
+    assert detect_circles(np.zeros((50, 50), bool), EXTENT, 0.05, 0.15).shape == (0, 3)
+
+
+@pytest.mark.parametrize("planted", [
+    [(30, 40, 10)],
+    [(25, 25, 8), (70, 60, 12), (40, 80, 6)],
+])
+def test_planted_circles_are_found_within_one_cell(planted):
+    n = 100
+    img = disc_image(n, planted)
+    circles = detect_circles(img, (0, 99, 0, 99), 5, 15)
+    for cx, cy, r in planted:
+        d = np.hypot(circles[:, 0] - cx, circles[:, 1] - cy) + np.abs(circles[:, 2] - r)
+        best = circles[np.argmin(d)]
+        assert abs(best[0] - cx) <= 1 and abs(best[1] - cy) <= 1, (best, (cx, cy, r))
+        assert abs(best[2] - r) <= 1
+
+
+def test_paper_field_is_covered():
+    """The issue's target: >= 90% of the true region covered, spill <= 25%."""
+    T = grid_points((0, 1), (0, 1), 100)
+    B = high_intensity_map(paper(T), (100, 100), 1.0)
+    circles = detect_circles(B, EXTENT, 0.05, 0.15, sensitivity=1.0)
+    cov, spill = coverage(circles, B, EXTENT)
+    assert cov >= 0.90
+    assert spill <= 0.25
+    assert np.all((circles[:, 2] >= 0.05 - 0.01) & (circles[:, 2] <= 0.15 + 0.01))
+
+
+def test_lower_sensitivity_finds_fewer_circles():
+    T = grid_points((0, 1), (0, 1), 100)
+    B = high_intensity_map(paper(T), (100, 100), 1.0)
+    many = detect_circles(B, EXTENT, 0.05, 0.15, sensitivity=1.0)
+    few = detect_circles(B, EXTENT, 0.05, 0.15, sensitivity=0.5)
+    assert len(few) < len(many)
+
+
+def test_coverage_on_hand_made_cases():
+    B = np.zeros((11, 11), bool)
+    B[:, :6] = True  # left half, x <= 0.5
+    assert coverage(np.zeros((0, 3)), B, EXTENT) == (0.0, 0.0)
+    cov, spill = coverage(np.array([[0.0, 0.0, 10.0]]), B, EXTENT)
+    assert cov == 1.0 and spill == pytest.approx(5 / 11)
+
+
+def test_inside_any_is_strict():
+    c = np.array([[0.5, 0.5, 0.25]])  # exact in binary, so the boundary point is exact
+    assert inside_any(np.array([[0.5, 0.5], [0.75, 0.5], [0.9, 0.9]]), c).tolist() == [
+        True, False, False]
