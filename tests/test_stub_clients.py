@@ -90,10 +90,12 @@ def test_mavproxy_wp_load_and_list(stub, tmp_path):
 def gcs(port: int):
     c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255,
                                    source_component=190)
-    c.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID,
-                         0, 0, 0)
-    assert c.wait_heartbeat(timeout=10) is not None
-    return c
+    for _ in range(40):  # repeated, so that a lossy link still learns our address
+        c.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS,
+                             mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        if c.wait_heartbeat(timeout=0.5) is not None:
+            return c
+    raise AssertionError("no HEARTBEAT from the stub")
 
 
 def expect(c, kind, timeout: float = 10.0, cond=lambda m: True):
