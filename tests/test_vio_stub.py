@@ -21,7 +21,12 @@ import pytest
 from planner.scenario import load
 from vehicle_io.autopilot import ARDUPILOT, PX4
 from vehicle_io.client import Vehicle
-from vehicle_io.errors import MissionRejectedError, NoHeartbeatError, WrongSystemIdError
+from vehicle_io.errors import (
+    CommandError,
+    MissionRejectedError,
+    NoHeartbeatError,
+    WrongSystemIdError,
+)
 from vehicle_io.geodesy import GeoFrame
 from vehicle_io.items import waypoint_seq
 from vehicle_io.mav import mavlink
@@ -149,6 +154,16 @@ def test_connect_detects_autopilot(stub, vehicle_factory):
     pos = v.telemetry.position
     assert pos is not None and pos.rel_alt == pytest.approx(0.0, abs=0.5)
     assert v.telemetry.home is not None
+
+
+@pytest.mark.timeout(60)
+def test_refused_command_names_the_result(stub, vehicle_factory):
+    v = vehicle_factory(stub.url(1), 1)
+    # above the scenario's max_altitude_m (120): the stub denies the take-off
+    with pytest.raises(CommandError) as e:
+        v.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 500)
+    assert e.value.result == mavlink.MAV_RESULT_DENIED
+    assert str(e.value) == "MAV_CMD_NAV_TAKEOFF refused by system 1: MAV_RESULT_DENIED"
 
 
 @pytest.mark.timeout(60)
