@@ -117,6 +117,8 @@ class UploadTx(_MissionTx):
                 self._progress(now)
         elif self._is_reply(msg, "MISSION_ACK"):
             if msg.type == mavlink.MAV_MISSION_ACCEPTED:
+                if self.items and not self.requested:
+                    return  # a late duplicate ACK of the previous upload, not ours
                 if len(self.requested) < len(self.items):
                     raise MissionError(
                         f"mission upload: system {self.target_system} accepted after "
