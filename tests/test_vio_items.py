@@ -95,3 +95,14 @@ def test_autopilot_from_heartbeat_and_modes():
     assert ARDUPILOT.decode_mode(0, 3) == "UNKNOWN"  # custom mode not enabled
     assert ARDUPILOT.role_of("AUTO") == "mission" and PX4.role_of("MISSION") == "mission"
     assert mavutil.mavlink20()
+
+
+def test_geoframe_waypoints_round_trip():
+    from planner.scenario import validate
+    from vehicle_io.geodesy import GeoFrame
+
+    geo = GeoFrame.from_scenario(validate({}))
+    pts = geo.waypoints([(0.0, 0.0), (0.5, 0.25)], 20.0)
+    assert pts[0] == pytest.approx((geo.lat0, geo.lon0, 20.0))
+    x, y = geo.from_geodetic(pts[1][0], pts[1][1])
+    assert (float(x), float(y)) == pytest.approx((0.5, 0.25), abs=1e-9)

@@ -120,11 +120,7 @@ def geo() -> GeoFrame:
 
 
 def _points(geo: GeoFrame, xy) -> list[tuple[float, float, float]]:
-    out = []
-    for x, y in xy:
-        lat, lon, _ = geo.to_geodetic(x, y, 0.0)
-        out.append((float(lat), float(lon), ALT))
-    return out
+    return geo.waypoints(xy, ALT)
 
 
 @pytest.fixture

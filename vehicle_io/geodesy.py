@@ -62,3 +62,10 @@ class GeoFrame:
             self.x_range[0] - m <= x <= self.x_range[1] + m
             and self.y_range[0] - m <= y <= self.y_range[1] + m
         )
+
+    def waypoints(self, xy, rel_alt: float) -> list[tuple[float, float, float]]:
+        """Domain points [(x, y), ...] as [(lat, lon, rel_alt), ...] for
+        `items.build_waypoint_mission` (altitude relative to home, not AMSL)."""
+        pts = np.asarray(xy, dtype=float).reshape(-1, 2)
+        lat, lon, _ = self.to_geodetic(pts[:, 0], pts[:, 1], 0.0)
+        return [(float(a), float(o), float(rel_alt)) for a, o in zip(lat, lon, strict=True)]

@@ -151,11 +151,20 @@ class Link:
         """
         deadline = time.monotonic() + timeout
         others: set[int] = set()
-        self.send_heartbeat()
+        asked = -HEARTBEAT_PERIOD_S
         while (remaining := deadline - time.monotonic()) > 0:
-            msg = self.recv(remaining)
+            if time.monotonic() - asked >= HEARTBEAT_PERIOD_S:
+                # Ask for a HEARTBEAT now rather than waiting up to a second for the next
+                # one; a vehicle that does not support REQUEST_MESSAGE just sends its usual.
+                asked = time.monotonic()
+                self.send_heartbeat()
+                self.mav.command_long_send(target_system, AUTOPILOT_COMPONENT,
+                                           mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                           mavlink.MAVLINK_MSG_ID_HEARTBEAT,
+                                           0, 0, 0, 0, 0, 0)  # fmt: skip
+            msg = self.recv(min(remaining, HEARTBEAT_PERIOD_S))
             if msg is None:
-                break
+                continue  # the loop condition ends the wait at the deadline
             if on_message is not None:
                 on_message(msg)
             if msg.get_type() != "HEARTBEAT" or msg.get_srcComponent() != AUTOPILOT_COMPONENT:
