@@ -267,8 +267,10 @@ class SimVehicle:
         t = self.v.t
         for s in self.streams.values():
             if s.interval > 0 and t >= s.next_sim and wall >= s.next_wall:
-                s.next_sim = t + s.interval
-                s.next_wall = wall + s.interval
+                # Keep the simulated schedule without drift; the wall cap allows a little
+                # jitter but never more than about the nominal rate in wall time.
+                s.next_sim = max(s.next_sim + s.interval, t)
+                s.next_wall = wall + 0.9 * s.interval
                 s.send()
 
     # ---- simulation ---------------------------------------------------------------
