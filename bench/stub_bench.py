@@ -129,7 +129,8 @@ def run() -> None:
           f"({rate / 50:.1f} Hz per vehicle, target 10), stub CPU {100 * cpu:.0f}% of one core")
     best, rates = largest_speedup()
     detail = ", ".join(f"x{k:g}: {r:.0f}" for k, r in rates.items())
-    print(f"stub: 4 vehicles keep their physics step (0.02 s) up to speedup x{best:g} "
+    top = "at least " if best == max(rates) else ""
+    print(f"stub: 4 vehicles keep their physics step (0.02 s) up to speedup {top}x{best:g} "
           f"(achieved sim/wall rate {detail})")
 
 
