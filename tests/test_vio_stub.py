@@ -160,6 +160,10 @@ def test_refused_command_names_the_result(stub, vehicle_factory):
         v.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 500)
     assert e.value.result == mavlink.MAV_RESULT_DENIED
     assert str(e.value) == "MAV_CMD_NAV_TAKEOFF refused by system 1: MAV_RESULT_DENIED"
+    # the same ACK matching works for COMMAND_INT
+    ack = v.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 100_000, use_int=True)  # fmt: skip
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
 
 
 @pytest.mark.timeout(60)
