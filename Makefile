@@ -9,6 +9,11 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q -e '.[test]'
+	# MAVProxy, a real ground station the stub is tested against. Its PyPI package pulls
+	# in vtk and opencv-python (which clashes with opencv-python-headless), so install
+	# what its wp/param modules need and then MAVProxy itself without dependencies.
+	$(BIN)/pip install -q pyserial pynmeagps defusedxml
+	$(BIN)/pip install -q --no-deps MAVProxy
 	touch $(STAMP)
 
 run: $(STAMP)

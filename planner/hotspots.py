@@ -19,6 +19,10 @@ that gets any vote, so the overlapping circles tile the whole region. OpenCV's
   domain edge is seen as the half of a blob it is, and lightly blurred so that the
   gradient directions of a binary image are meaningful.
 
+Maps larger than `MAX_DETECT_SIDE` cells a side are first reduced (area averaging) to
+that size: radii of at least a few cells need no finer grid, and the Hough transform's
+cost grows with the image and the radius range in pixels.
+
 Because s = 1 yields many overlapping candidates, we then do what MATLAB's metric-based
 ranking does implicitly: keep candidates with at most `max_spill` of their disc outside
 the region, and choose among them greedily (lazy greedy set cover) the ones that add
@@ -36,6 +40,7 @@ import cv2
 import numpy as np
 
 Extent = tuple[float, float, float, float]  # (x_min, x_max, y_min, y_max) of the grid
+MAX_DETECT_SIDE = 160
 
 
 def high_intensity_map(mean: np.ndarray, shape: tuple[int, int], threshold: float) -> np.ndarray:
@@ -48,29 +53,29 @@ def _cell(binary_map: np.ndarray, extent: Extent) -> tuple[float, float]:
     return (extent[1] - extent[0]) / (nx - 1), (extent[3] - extent[2]) / (ny - 1)
 
 
-def _disc_kernel(r: int) -> np.ndarray:
-    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
-    return (xx * xx + yy * yy <= r * r).astype(np.float32)
-
-
 def _outside_counts(B: np.ndarray, circles_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per circle (rounded to whole pixels): grid cells inside it, and those of them
-    outside the region. One disc-kernel filter per distinct radius, so cost does not
-    grow with the number of candidates."""
+    """Per circle (rounded to whole pixels): the grid cells inside it, and those of them
+    outside the region. Each disc is a stack of row spans, and each span's count is a
+    difference of row-wise prefix sums, so the cost is O(candidates x radius)."""
     ny, nx = B.shape
-    # Two channels, filtered together: cells in the image, and cells outside the region.
-    planes = np.dstack([np.ones(B.shape, np.float32), (~B).astype(np.float32)])
     cx = np.clip(np.rint(circles_px[:, 0]).astype(int), 0, nx - 1)
     cy = np.clip(np.rint(circles_px[:, 1]).astype(int), 0, ny - 1)
     r = np.rint(circles_px[:, 2]).astype(int)
-    area = np.zeros(len(r))
-    spill = np.zeros(len(r))
-    for radius in np.unique(r):
-        sel = r == radius
-        f = cv2.filter2D(planes, -1, _disc_kernel(int(radius)), borderType=cv2.BORDER_CONSTANT)
-        area[sel] = f[cy[sel], cx[sel], 0]
-        spill[sel] = f[cy[sel], cx[sel], 1]
-    return area, spill
+    pad = int(r.max()) + 1
+    # Zero padding: cells off the grid count neither as area nor as spill.
+    planes = np.zeros((2, ny + 2 * pad, nx + 2 * pad))
+    planes[0, pad:-pad, pad:-pad] = 1.0
+    planes[1, pad:-pad, pad:-pad] = ~B
+    prefix = np.concatenate([np.zeros((2, ny + 2 * pad, 1)), np.cumsum(planes, axis=2)], axis=2)
+    dy = np.arange(-pad + 1, pad)[None, :]  # offsets of the rows a disc may touch
+    half = np.sqrt(np.maximum(r[:, None] ** 2 - dy**2, 0)).astype(int)
+    valid = np.abs(dy) <= r[:, None]
+    rows = cy[:, None] + dy + pad
+    right = cx[:, None] + half + 1 + pad
+    left = cx[:, None] - half + pad
+    spans = prefix[:, rows, right] - prefix[:, rows, left]
+    counts = np.where(valid[None], spans, 0.0).sum(axis=2)
+    return counts[0], counts[1]
 
 
 def detect_circles(
@@ -89,6 +94,10 @@ def detect_circles(
     B = np.asarray(binary_map, dtype=bool)
     if not B.any():
         return np.zeros((0, 3))
+    if max(B.shape) > MAX_DETECT_SIDE:
+        f = MAX_DETECT_SIDE / max(B.shape)
+        size = (max(2, round(B.shape[1] * f)), max(2, round(B.shape[0] * f)))
+        B = cv2.resize(B.astype(np.float32), size, interpolation=cv2.INTER_AREA) >= 0.5
     dx, dy = _cell(B, extent)
     cell = min(dx, dy)
     r_lo = max(1, int(round(r_min / cell)))

@@ -1,0 +1,29 @@
+"""Run every benchmark section and exit non-zero if a target was missed."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+from bench.report import FAILED
+
+SECTIONS = ["bench.core_bench", "bench.stub_bench"]
+
+
+def main() -> int:
+    for name in SECTIONS:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            print(f"[skip] {name}: {exc}")
+            continue
+        print(f"== {name.split('.')[-1]}", flush=True)
+        module.run()
+    if FAILED:
+        print(f"missed targets: {', '.join(FAILED)}")
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
