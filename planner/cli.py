@@ -17,6 +17,7 @@ from planner.scenario import ScenarioError
 COMMAND_MODULES = [
     "planner.commands_offline",  # sim, compare
     "sim_stub.cli",  # stub
+    "planner.commands_plan",  # plan
 ]
 
 

@@ -1,0 +1,49 @@
+"""`gpht plan`: run one vehicle's planner process (see `planner.fly`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from planner.errors import GphtError
+from planner.fly import PlanOptions, Planner
+from planner.peers import parse_endpoint
+from planner.scenario import load
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("plan", help="fly one agent's part of GP-HT over MAVLink")
+    p.add_argument("--config", required=True, help="scenario TOML file")
+    p.add_argument("--agent", type=int, required=True, help="agent number, 1..N")
+    p.add_argument("--connect", required=True,
+                   help="vehicle URL: udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, "
+                        "or a serial device[,baud]")
+    p.add_argument("--system-id", type=int, help="the vehicle's system id (default: agent)")
+    p.add_argument("--listen", help="HOST:PORT for peer messages (default: no sharing)")
+    p.add_argument("--peers", default="", help="comma-separated HOST:PORT of peer planners")
+    p.add_argument("--out", type=Path, default=Path("runs/plan"), help="run folder")
+    p.add_argument("--run-id", default="local", help="run id (shared by a run's planners)")
+    p.add_argument("--heartbeat-timeout", type=float, default=15.0,
+                   help="seconds to wait for the vehicle's first HEARTBEAT")
+    p.set_defaults(func=cmd_plan)
+
+
+def _endpoint(flag: str, text: str) -> tuple[str, int]:
+    try:
+        return parse_endpoint(text)
+    except ValueError:
+        raise GphtError(f"{flag}: expected HOST:PORT, got {text!r}") from None
+
+
+def cmd_plan(args) -> int:
+    s = load(args.config)
+    peers = tuple(_endpoint("--peers", p) for p in args.peers.split(",") if p.strip())
+    opts = PlanOptions(
+        agent=args.agent, connect=args.connect, out=args.out, system_id=args.system_id,
+        listen=_endpoint("--listen", args.listen) if args.listen else None, peers=peers,
+        run_id=args.run_id, heartbeat_timeout=args.heartbeat_timeout,
+    )
+    planner = Planner(s, opts)
+    try:
+        return planner.run()
+    finally:
+        planner.store.close()

@@ -1,0 +1,263 @@
+"""`gpht plan`: one vehicle's planner process, flying its agent's part of Algorithm 1.
+
+The loop: take off, upload the remaining plan as a waypoint mission and start it; then,
+at each MISSION_ITEM_REACHED, take the reading there, run the agent step (the same
+`planner.agent.step` the offline simulator runs) and, if the remaining plan changed,
+upload it again and make its first point the current item, so the vehicle flies on
+without stopping and never goes back to a point it has measured. Peers' messages are
+read without waiting and given to the next step. Everything is written to the SQLite
+store before the planner acts on it; a restarted planner resumes from it.
+
+Mission numbering: each upload holds the remaining plan, so waypoint k of upload u is
+measurement number `first_index(u) + k`. A reached event is matched to the upload that
+was on the vehicle when the event arrived (by receive time against the upload's ACK),
+so an event that races an upload is not misread.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from planner.agent import AgentConfig, AgentState, new_agent, step
+from planner.errors import GphtError
+from planner.peers import PeerLink
+from planner.restore import rebuild
+from planner.scenario import Scenario, field_of, homes, initial_plans
+from planner.sharing import Measurement, PeerMessage
+from planner.store import Store
+from vehicle_io.client import Vehicle
+from vehicle_io.geodesy import GeoFrame
+from vehicle_io.items import waypoint_seq
+from vehicle_io.missionfiles import write_plan
+from vehicle_io.telemetry import Reached
+
+
+@dataclass(frozen=True)
+class PlanOptions:
+    """How to reach the vehicle and the peers, and where to write."""
+
+    agent: int
+    connect: str
+    out: Path
+    system_id: int | None = None  # the vehicle's MAVLink system id (default: the agent)
+    listen: tuple[str, int] | None = None
+    peers: tuple[tuple[str, int], ...] = ()
+    peer_key: bytes | None = None
+    run_id: str = "local"
+    heartbeat_timeout: float = 15.0
+    rerun: object | None = None  # an AgentLogger, or None
+
+
+@dataclass
+class Upload:
+    """A mission that is (or was) on the vehicle: when it was accepted and what it holds."""
+
+    accepted: float
+    first_index: int  # measurement number of its first waypoint
+    count: int
+
+
+@dataclass
+class Planner:
+    scenario: Scenario
+    options: PlanOptions
+    store: Store = field(init=False)
+    state: AgentState = field(init=False)
+    vehicle: Vehicle | None = None
+    uploads: list[Upload] = field(default_factory=list)
+    inbox: list[PeerMessage] = field(default_factory=list)
+    latencies_ms: list[float] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        s, o = self.scenario, self.options
+        if not 1 <= o.agent <= s.scenario["agents"]:
+            raise GphtError(f"--agent: must be 1..{s.scenario['agents']}, got {o.agent}")
+        o.out.mkdir(parents=True, exist_ok=True)
+        self.frame = GeoFrame.from_scenario(s)
+        self.config = AgentConfig.from_scenario(s, o.agent)
+        self.altitude = s.world["altitude_m"]
+        self.virtual_field = field_of(s) if s.vehicle["sensor"] == "virtual" else None
+        self.store = Store(o.out / f"agent-{o.agent}.sqlite")
+        self.store.set_meta(agent=o.agent, run_id=o.run_id, connect=o.connect,
+                            config=str(s.path) if s.path else None, status="starting")
+        plan0 = initial_plans(s)[o.agent - 1]
+        home0 = homes(s)[o.agent - 1]
+        if self.store.measurements() or self.store.latest_plan():
+            self.state = rebuild(self.config, self.store, plan0, home0)
+            self.event("resume", f"resumed at step {self.state.step} with "
+                                 f"{self.state.gp.n} measurements")
+        else:
+            self.state = new_agent(self.config, plan0, home0)
+            self.store.add_plan(0, "initial", self.state.plan)
+
+    # --- helpers -------------------------------------------------------------------------
+    def event(self, kind: str, text: str) -> None:
+        self.store.add_event(self.state.step if hasattr(self, "state") else 0, kind, text)
+        if self.options.rerun is not None:
+            self.options.rerun.log_event(kind, text)
+
+    @property
+    def done(self) -> bool:
+        return len(self.state.plan) == 0
+
+    def mission_points(self, plan: np.ndarray) -> list[tuple[float, float, float]]:
+        """The plan as (lat, lon, rel_alt), clamped into the domain and under the altitude
+        limit whatever computed it (the GP, a peer), so no waypoint leaves the area."""
+        lo, hi = self.config.lo, self.config.hi
+        pts = np.clip(np.asarray(plan, dtype=float).reshape(-1, 2), lo, hi)
+        alt = min(self.altitude, self.scenario.world["max_altitude_m"])
+        return self.frame.waypoints(pts, alt)
+
+    # --- the mission ---------------------------------------------------------------------
+    def upload(self, reason: str, since: float | None = None) -> None:
+        """Upload the remaining plan and make its first waypoint current."""
+        v = self.vehicle
+        assert v is not None
+        items = v.waypoint_mission(self.mission_points(self.state.plan),
+                                   self.scenario.vehicle["acceptance_m"])
+        version = self.store.latest_plan()[0]
+        try:
+            v.upload_mission(items)
+        except GphtError as exc:
+            self.store.add_upload(version, self.state.step, len(items), self.state.step,
+                                  f"failed: {exc}", None)
+            raise
+        accepted = time.monotonic()
+        latency = None if since is None else (accepted - since) * 1e3
+        self.uploads.append(Upload(accepted, self.state.step, len(self.state.plan)))
+        self.store.add_upload(version, self.state.step, len(items), self.state.step,
+                              "accepted", latency)
+        if latency is not None:
+            self.latencies_ms.append(latency)
+        v.set_current(waypoint_seq(v.autopilot, 0))
+        self.event("upload", f"{reason}: {len(self.state.plan)} waypoints from measurement "
+                             f"{self.state.step}" + ("" if latency is None
+                                                     else f", {latency:.1f} ms"))
+
+    def index_of(self, ev: Reached) -> int | None:
+        """The measurement number a reached event stands for, or None (home, stale)."""
+        assert self.vehicle is not None
+        mission = None
+        for u in self.uploads:
+            if u.accepted <= ev.received:
+                mission = u
+        if mission is None:
+            return None
+        k = ev.seq - waypoint_seq(self.vehicle.autopilot, 0)
+        if not 0 <= k < mission.count:
+            return None
+        return mission.first_index + k
+
+    def reading(self, ev: Reached, x: float, y: float) -> float:
+        if self.virtual_field is not None:
+            return float(self.virtual_field(np.array([x, y])))
+        r = ev.reading or (self.vehicle.telemetry.last_reading if self.vehicle else None)
+        if r is None:
+            return math.nan
+        return r.value
+
+    def on_reached(self, ev: Reached) -> None:
+        index = self.index_of(ev)
+        if index is None or index < self.state.step:
+            return  # home, or an event for a point already measured
+        if index > self.state.step:
+            self.event("gap", f"reached measurement {index} while expecting "
+                              f"{self.state.step}; measuring here")
+        pos = ev.position or self.vehicle.telemetry.position
+        x, y = (float(c) for c in self.frame.from_geodetic(pos.lat, pos.lon))
+        value = self.reading(ev, x, y)
+        if not math.isfinite(value):
+            self.event("bad-reading", f"reading {value} at measurement {self.state.step} "
+                                      "kept out of the GP")
+            value = math.nan
+        m = Measurement(self.config.agent, self.state.step, x, y, value)
+        sim_time = pos.time_boot_ms / 1000.0
+        self.store.add_measurement(m, self.state.step, pos.lat, pos.lon, sim_time)
+        self.take_step(m, ev.received, sim_time)
+
+    def take_step(self, m: Measurement, since: float, sim_time: float) -> None:
+        st = self.state
+        known_before = set(st.known)
+        prior_before = st.prior_version
+        inbox, self.inbox = self.inbox, []
+        result = step(st, np.array([m.x, m.y]), m.value, inbox)
+        for key, pm in st.known.items():  # peers' measurements, in conditioning order
+            if key not in known_before and pm.origin != st.config.agent:
+                self.store.add_measurement(pm, result.step)
+        if st.prior_version != prior_before:
+            self.store.add_prior(st.prior_grid, result.step)
+        if result.peers:
+            self.event("peers", f"met {', '.join(map(str, result.peers))}")
+        if self.peer_link is not None:
+            self.peer_link.send(result.outbox)
+        if result.plan_changed:
+            self.store.add_plan(st.step, f"relocated {result.moved}", st.plan)
+        if self.options.rerun is not None:
+            self.options.rerun.log_step(st, result, sim_time, self.metrics())
+        if result.plan_changed and not self.done:
+            self.upload(f"relocated {result.moved}", since)
+
+    def metrics(self) -> dict[str, float]:
+        lat = self.latencies_ms
+        return {"uploads": float(len(self.uploads)),
+                "latency_ms": float(lat[-1]) if lat else math.nan}
+
+    # --- the process ---------------------------------------------------------------------
+    def run(self) -> int:
+        s, o = self.scenario, self.options
+        self.peer_link = PeerLink(o.listen, list(o.peers), o.peer_key) if o.listen else None
+        try:
+            self.vehicle = Vehicle.connect(
+                o.connect, target_system=o.system_id or o.agent, timeout=o.heartbeat_timeout,
+                sensor_name=s.vehicle["sensor_name"] if self.virtual_field is None else None)
+            self.store.set_meta(status="flying", autopilot=self.vehicle.autopilot.name)
+            if not self.done:
+                self.fly()
+            self.finish()
+            self.store.set_meta(status="done")
+            return 0
+        except GphtError as exc:
+            self.store.set_meta(status=f"failed: {exc}")
+            self.event("error", str(exc))
+            raise
+        finally:
+            if self.peer_link is not None:
+                self.peer_link.close()
+            if self.vehicle is not None:
+                self.vehicle.close()
+
+    def fly(self) -> None:
+        v = self.vehicle
+        assert v is not None
+        if not v.telemetry.in_air:
+            v.takeoff(self.altitude)
+            self.event("takeoff", f"at {self.altitude:g} m")
+        self.upload("initial" if self.state.step == 0 else "resume")
+        v.start_mission()
+        while not self.done:
+            for ev in v.poll(0.05):
+                if isinstance(ev, Reached):
+                    self.on_reached(ev)
+            if self.peer_link is not None:
+                self.inbox.extend(self.peer_link.receive())
+
+    def finish(self) -> None:
+        """Plan done: come home, land, and write the executed mission."""
+        v = self.vehicle
+        assert v is not None
+        if v.telemetry.in_air:
+            v.rtl()
+            v.wait_landed()
+            self.event("landed", "after RTL")
+        executed = np.array(self.state.executed).reshape(-1, 2)
+        items = v.waypoint_mission(self.mission_points(executed),
+                                   self.scenario.vehicle["acceptance_m"])
+        write_plan(self.options.out / f"agent-{self.options.agent}.plan", items,
+                   v.autopilot.mav_autopilot,
+                   home=v.telemetry.home)
+        np.save(self.options.out / f"agent-{self.options.agent}-mean.npy", self.state.mean)

@@ -1,0 +1,55 @@
+"""Rebuild an agent from its durable record (the planner's SQLite store).
+
+The GP is exact and deterministic, so conditioning the stored measurements again in
+their stored order (and re-applying each stored prior at the point it was set) gives
+back the same estimate. A restarted planner resumes from it, and `gpht run` uses it to
+recover the estimate after every step for the error-per-step figures.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from planner.agent import AgentConfig, AgentState, condition, new_agent, set_prior, update_map
+from planner.store import Store
+
+
+def rebuild(
+    config: AgentConfig,
+    store: Store,
+    initial_plan: np.ndarray,
+    home: np.ndarray,
+    on_step: Callable[[int, AgentState], None] | None = None,
+) -> AgentState:
+    """The agent as it was after its last stored step; `on_step(k, state)` is called as
+    each step k's measurements are all in."""
+    state = new_agent(config, initial_plan, home)
+    stored = store.measurements()
+    priors = store.priors()
+    next_prior = 0
+    current_step = None
+    for i, sm in enumerate(stored):
+        if current_step is not None and sm.step != current_step and on_step:
+            on_step(current_step, state)
+        current_step = sm.step
+        condition(state, sm.measurement)
+        if sm.measurement.origin == config.agent:
+            state.own.append(sm.measurement)
+            state.executed.append((sm.measurement.x, sm.measurement.y))
+            state.position = np.array([sm.measurement.x, sm.measurement.y])
+        while next_prior < len(priors) and priors[next_prior][0] == i + 1:
+            set_prior(state, priors[next_prior][2])
+            next_prior += 1
+    if current_step is not None and on_step:
+        on_step(current_step, state)
+    state.step = len(state.own)
+    latest = store.latest_plan()
+    if latest is not None:
+        # A plan is stored with the step count at which it was made; the points before
+        # the current step have been flown since.
+        _, made_at, points = latest
+        state.plan = points[max(0, state.step - made_at):]
+    update_map(state)
+    return state

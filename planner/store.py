@@ -1,0 +1,149 @@
+"""Durable planner state: one SQLite file per planner process (`agent-I.sqlite`).
+
+Everything the planner learns or decides is written here *before* it acts on it, in its
+own transaction, so a planner killed at any moment leaves a consistent file it can
+resume from:
+
+* `measurements`: every measurement the agent's GP conditioned on, own and received
+  from peers, in conditioning order (`ord`), with the agent step it arrived in;
+* `priors`: in sharing mode `average`, each change of the GP prior mean (a grid);
+* `plans`: each version of the remaining plan (domain points) and why it changed;
+* `uploads`: each mission upload, with its outcome and decision latency;
+* `events`: anything else worth reading later (reconnects, errors, peers met);
+* `meta`: scenario path, agent, run id, status.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from planner.sharing import Measurement
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS measurements (
+    ord INTEGER PRIMARY KEY, origin INTEGER NOT NULL, seq INTEGER NOT NULL,
+    x REAL NOT NULL, y REAL NOT NULL, value REAL NOT NULL, step INTEGER NOT NULL,
+    lat REAL, lon REAL, sim_time_s REAL, wall REAL NOT NULL, UNIQUE (origin, seq));
+CREATE TABLE IF NOT EXISTS priors (
+    ord INTEGER PRIMARY KEY, after_measurements INTEGER NOT NULL, step INTEGER NOT NULL,
+    grid BLOB NOT NULL, wall REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS plans (
+    version INTEGER PRIMARY KEY, step INTEGER NOT NULL, reason TEXT NOT NULL,
+    points TEXT NOT NULL, wall REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS uploads (
+    id INTEGER PRIMARY KEY, plan_version INTEGER NOT NULL, step INTEGER NOT NULL,
+    items INTEGER NOT NULL, first_index INTEGER NOT NULL, outcome TEXT NOT NULL,
+    latency_ms REAL, wall REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS events (
+    id INTEGER PRIMARY KEY, step INTEGER NOT NULL, kind TEXT NOT NULL, text TEXT NOT NULL,
+    wall REAL NOT NULL);
+"""
+
+
+@dataclass(frozen=True)
+class StoredMeasurement:
+    measurement: Measurement
+    step: int
+    sim_time_s: float | None
+
+
+class Store:
+    """The planner's SQLite file. Each write is committed before the method returns."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.db = sqlite3.connect(self.path, isolation_level=None)  # autocommit per statement
+        self.db.execute("PRAGMA journal_mode=WAL")
+        self.db.execute("PRAGMA synchronous=NORMAL")
+        self.db.executescript(SCHEMA)
+
+    def close(self) -> None:
+        self.db.close()
+
+    # --- writes --------------------------------------------------------------------------
+    def set_meta(self, **values: object) -> None:
+        with self.db:
+            for k, v in values.items():
+                self.db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (k, json.dumps(v)))
+
+    def add_measurement(self, m: Measurement, step: int, lat: float | None = None,
+                        lon: float | None = None, sim_time_s: float | None = None) -> bool:
+        """Record a measurement; False (and nothing written) if it is already stored."""
+        try:
+            with self.db:
+                self.db.execute(
+                    "INSERT INTO measurements (origin, seq, x, y, value, step, lat, lon,"
+                    " sim_time_s, wall) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    (m.origin, m.seq, m.x, m.y, m.value, step, lat, lon, sim_time_s,
+                     time.time()))
+        except sqlite3.IntegrityError:
+            return False
+        return True
+
+    def add_prior(self, grid: np.ndarray, step: int) -> None:
+        n = self.db.execute("SELECT COUNT(*) FROM measurements").fetchone()[0]
+        with self.db:
+            self.db.execute("INSERT INTO priors (after_measurements, step, grid, wall) "
+                            "VALUES (?, ?, ?, ?)",
+                            (n, step, np.asarray(grid, dtype="<f8").tobytes(), time.time()))
+
+    def add_plan(self, step: int, reason: str, points: np.ndarray) -> int:
+        with self.db:
+            cur = self.db.execute(
+                "INSERT INTO plans (step, reason, points, wall) VALUES (?, ?, ?, ?)",
+                (step, reason, json.dumps(np.asarray(points).tolist()), time.time()))
+        return int(cur.lastrowid)
+
+    def add_upload(self, plan_version: int, step: int, items: int, first_index: int,
+                   outcome: str, latency_ms: float | None) -> None:
+        with self.db:
+            self.db.execute(
+                "INSERT INTO uploads (plan_version, step, items, first_index, outcome,"
+                " latency_ms, wall) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                (plan_version, step, items, first_index, outcome, latency_ms, time.time()))
+
+    def add_event(self, step: int, kind: str, text: str) -> None:
+        with self.db:
+            self.db.execute("INSERT INTO events (step, kind, text, wall) VALUES (?, ?, ?, ?)",
+                            (step, kind, text, time.time()))
+
+    # --- reads ---------------------------------------------------------------------------
+    def meta(self) -> dict[str, object]:
+        return {k: json.loads(v) for k, v in self.db.execute("SELECT key, value FROM meta")}
+
+    def measurements(self) -> list[StoredMeasurement]:
+        rows = self.db.execute(
+            "SELECT origin, seq, x, y, value, step, sim_time_s FROM measurements ORDER BY ord")
+        return [StoredMeasurement(Measurement(o, s, x, y, v), st, t)
+                for o, s, x, y, v, st, t in rows]
+
+    def priors(self) -> list[tuple[int, int, np.ndarray]]:
+        rows = self.db.execute("SELECT after_measurements, step, grid FROM priors ORDER BY ord")
+        return [(n, st, np.frombuffer(g, dtype="<f8").copy()) for n, st, g in rows]
+
+    def latest_plan(self) -> tuple[int, int, np.ndarray] | None:
+        row = self.db.execute(
+            "SELECT version, step, points FROM plans ORDER BY version DESC LIMIT 1").fetchone()
+        if row is None:
+            return None
+        return row[0], row[1], np.array(json.loads(row[2]), dtype=float).reshape(-1, 2)
+
+    def plans(self) -> list[tuple[int, int, str, np.ndarray]]:
+        rows = self.db.execute("SELECT version, step, reason, points FROM plans ORDER BY version")
+        return [(v, st, r, np.array(json.loads(p), dtype=float).reshape(-1, 2))
+                for v, st, r, p in rows]
+
+    def uploads(self) -> list[dict[str, object]]:
+        cur = self.db.execute("SELECT * FROM uploads ORDER BY id")
+        cols = [c[0] for c in cur.description]
+        return [dict(zip(cols, row, strict=True)) for row in cur]
+
+    def events(self) -> list[tuple[int, str, str]]:
+        return list(self.db.execute("SELECT step, kind, text FROM events ORDER BY id"))
