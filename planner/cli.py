@@ -16,6 +16,7 @@ from planner.scenario import ScenarioError
 
 COMMAND_MODULES = [
     "planner.commands_offline",  # sim, compare
+    "planner.commands_replay",  # replay
     "sim_stub.cli",  # stub
     "planner.commands_plan",  # plan
 ]

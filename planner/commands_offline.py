@@ -20,6 +20,7 @@ from rich.table import Table
 from planner import figures
 from planner.errors import GphtError
 from planner.record import RunRecord
+from planner.rerun_log import add_rerun_flags, finish_recording, sim_target
 from planner.scenario import METHODS, load
 from planner.simulate import simulate
 
@@ -32,6 +33,7 @@ def add_parser(sub) -> None:
     p.add_argument("--method", choices=METHODS, help="override the scenario's method")
     p.add_argument("--seed", type=int, help="override the scenario's seed")
     p.add_argument("--out", type=Path, help="also write figures and summary.json here")
+    add_rerun_flags(p)
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("compare", help="methods side by side over many seeds, with figures")
@@ -67,8 +69,12 @@ def cmd_sim(args) -> int:
     with Progress(TextColumn(f"{s.scenario['name']} {method}"), BarColumn(),
                   MofNCompleteColumn(), TimeElapsedColumn(), transient=True) as bar:
         task = bar.add_task("steps", total=s.scenario["n_trn"])
-        rec = simulate(s, method, progress=lambda t: bar.update(task, completed=t))
+        target = sim_target(args, s, method)
+        rec = simulate(s, method, progress=lambda t: bar.update(task, completed=t),
+                       rerun=target)
     Console().print(agent_table(rec, f"{s.scenario['name']}: {method}, seed {rec.seed}"))
+    if target:
+        Console().print(f"recorded {finish_recording(target, args.rerun)}")
     if args.out:
         figures.run_figures(rec, args.out)
         (args.out / "summary.json").write_text(json.dumps(rec.team(), indent=2))

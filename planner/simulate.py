@@ -15,6 +15,7 @@ import numpy as np
 from planner import metrics
 from planner.agent import AgentConfig, new_agent, step
 from planner.record import AgentRecord, RunRecord
+from planner.rerun_log import RerunTarget
 from planner.scenario import Scenario, field_of, homes, initial_plans
 
 
@@ -23,8 +24,10 @@ def simulate(
     method: str | None = None,
     progress: Callable[[int], None] | None = None,
     keep_states: bool = False,
+    rerun: RerunTarget | None = None,
 ) -> RunRecord:
-    """Run the scenario offline with `method` (default: the scenario's)."""
+    """Run the scenario offline with `method` (default: the scenario's); with `rerun`,
+    record it as a run's processes would (`planner.rerun_log.FleetRecorder`)."""
     method = method or s.scenario["method"]
     g = field_of(s)
     truth = g(s.test_points())
@@ -38,16 +41,28 @@ def simulate(
     rmse = np.zeros((n_agents, n_trn))
     l2 = np.zeros((n_agents, n_trn))
     values = np.zeros((n_agents, n_trn))
+    recorder = None
+    if rerun is not None:  # imported here so that a run without recording never loads rerun
+        from planner.rerun_log import FleetRecorder
+
+        recorder = FleetRecorder(
+            rerun, name=s.scenario["name"], method=method, seed=s.scenario["seed"],
+            states=agents, truth=truth, speed_m_s=s.vehicle["speed_m_s"],
+            metres_per_unit=s.world["side_m"] / (s.domain["x"][1] - s.domain["x"][0]))
     inbox: list = []
     for t in range(n_trn):
         outbox = []
         for i, a in enumerate(agents):
             point = a.plan[0]
             value = float(g(point))
-            outbox.append(step(a, point, value, inbox).outbox)
+            result = step(a, point, value, inbox)
+            outbox.append(result.outbox)
             values[i, t] = value
             rmse[i, t] = metrics.rmse(truth, a.mean)
             l2[i, t] = metrics.l2_error(truth, a.mean)
+            if recorder:
+                recorder.log_step(i, a, result, true_value=value, rmse=rmse[i, t],
+                                  l2_error=l2[i, t])
         inbox = outbox
         if progress:
             progress(t + 1)
@@ -61,6 +76,8 @@ def simulate(
         )
         for i, a in enumerate(agents)
     ]
+    if recorder:
+        recorder.close([r.extra for r in records])
     return RunRecord(
         method=method, seed=s.scenario["seed"], threshold=cfg.threshold, extent=cfg.extent,
         grid_shape=cfg.grid_shape, truth=truth, agents=records,
