@@ -19,6 +19,7 @@ COMMAND_MODULES = [
     "planner.commands_replay",  # replay
     "sim_stub.cli",  # stub
     "planner.commands_plan",  # plan
+    "planner.commands_run",  # run
 ]
 
 

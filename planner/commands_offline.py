@@ -45,10 +45,14 @@ def add_parser(sub) -> None:
     p.set_defaults(func=cmd_compare)
 
 
+TABLE_KEYS = ("rmse", "l2_error", "inside_count", "inside_intensity", "relocations",
+              "peers_met", "path_exposure", "distance")
+
+
 def agent_table(rec: RunRecord, title: str) -> Table:
-    """The per-agent table printed by sim, run and replay."""
+    """The per-agent table printed by sim, run and replay (the columns each record has)."""
     per = [a.figures(rec.threshold) for a in rec.agents]
-    keys = list(per[0])
+    keys = [k for k in TABLE_KEYS if k in per[0]]
     table = Table(title=title)
     table.add_column("agent")
     for k in keys:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from planner.errors import GphtError
-from planner.fly import PlanOptions, Planner
+from planner.fly import Planner, PlanOptions
 from planner.peers import parse_endpoint
 from planner.scenario import load
 

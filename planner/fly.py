@@ -34,7 +34,7 @@ from vehicle_io.client import Vehicle
 from vehicle_io.geodesy import GeoFrame
 from vehicle_io.items import waypoint_seq
 from vehicle_io.missionfiles import write_plan
-from vehicle_io.telemetry import Reached
+from vehicle_io.telemetry import Position, Reached
 
 
 @dataclass(frozen=True)
@@ -59,7 +59,11 @@ class Upload:
 
     accepted: float
     first_index: int  # measurement number of its first waypoint
-    count: int
+    points: np.ndarray  # its waypoints in domain units
+
+    @property
+    def count(self) -> int:
+        return len(self.points)
 
 
 @dataclass
@@ -129,7 +133,7 @@ class Planner:
             raise
         accepted = time.monotonic()
         latency = None if since is None else (accepted - since) * 1e3
-        self.uploads.append(Upload(accepted, self.state.step, len(self.state.plan)))
+        self.uploads.append(Upload(accepted, self.state.step, self.state.plan.copy()))
         self.store.add_upload(version, self.state.step, len(items), self.state.step,
                               "accepted", latency)
         if latency is not None:
@@ -139,8 +143,9 @@ class Planner:
                              f"{self.state.step}" + ("" if latency is None
                                                      else f", {latency:.1f} ms"))
 
-    def index_of(self, ev: Reached) -> int | None:
-        """The measurement number a reached event stands for, or None (home, stale)."""
+    def waypoint_of(self, ev: Reached) -> tuple[int, np.ndarray] | None:
+        """The measurement number a reached event stands for and its planned point, or
+        None (home, or an item of no upload)."""
         assert self.vehicle is not None
         mission = None
         for u in self.uploads:
@@ -151,7 +156,20 @@ class Planner:
         k = ev.seq - waypoint_seq(self.vehicle.autopilot, 0)
         if not 0 <= k < mission.count:
             return None
-        return mission.first_index + k
+        return mission.first_index + k, mission.points[k]
+
+    def where(self, ev: Reached, planned: np.ndarray) -> tuple[float, float, Position | None]:
+        """Where the reading was taken: the reported position if it is as fresh as the
+        reading (the stub sends the reading at the moment it reaches the item), else the
+        planned waypoint, which the vehicle was within the acceptance radius of. A high
+        speedup thins position messages out in simulated time, so a stale position can
+        be tens of metres off while the waypoint is within a metre."""
+        pos = ev.position
+        r = ev.reading
+        if pos is not None and (r is None or abs(pos.time_boot_ms - r.time_boot_ms) <= 200):
+            x, y = self.frame.from_geodetic(pos.lat, pos.lon)
+            return float(x), float(y), pos
+        return float(planned[0]), float(planned[1]), pos
 
     def reading(self, ev: Reached, x: float, y: float) -> float:
         if self.virtual_field is not None:
@@ -162,22 +180,24 @@ class Planner:
         return r.value
 
     def on_reached(self, ev: Reached) -> None:
-        index = self.index_of(ev)
-        if index is None or index < self.state.step:
+        found = self.waypoint_of(ev)
+        if found is None or found[0] < self.state.step:
             return  # home, or an event for a point already measured
+        index, planned = found
         if index > self.state.step:
             self.event("gap", f"reached measurement {index} while expecting "
                               f"{self.state.step}; measuring here")
-        pos = ev.position or self.vehicle.telemetry.position
-        x, y = (float(c) for c in self.frame.from_geodetic(pos.lat, pos.lon))
+        x, y, pos = self.where(ev, planned)
         value = self.reading(ev, x, y)
         if not math.isfinite(value):
             self.event("bad-reading", f"reading {value} at measurement {self.state.step} "
                                       "kept out of the GP")
             value = math.nan
         m = Measurement(self.config.agent, self.state.step, x, y, value)
-        sim_time = pos.time_boot_ms / 1000.0
-        self.store.add_measurement(m, self.state.step, pos.lat, pos.lon, sim_time)
+        boot_ms = ev.reading.time_boot_ms if ev.reading else (pos.time_boot_ms if pos else 0)
+        sim_time = boot_ms / 1000.0
+        lat, lon, _ = self.frame.to_geodetic(x, y)
+        self.store.add_measurement(m, self.state.step, float(lat), float(lon), sim_time)
         self.take_step(m, ev.received, sim_time)
 
     def take_step(self, m: Measurement, since: float, sim_time: float) -> None:
@@ -235,6 +255,8 @@ class Planner:
         v = self.vehicle
         assert v is not None
         if not v.telemetry.in_air:
+            if v.telemetry.time_boot_ms is not None and self.state.step == 0:
+                self.store.set_meta(mission_start_s=v.telemetry.time_boot_ms / 1000.0)
             v.takeoff(self.altitude)
             self.event("takeoff", f"at {self.altitude:g} m")
         self.upload("initial" if self.state.step == 0 else "resume")

@@ -278,7 +278,10 @@ class SimVehicle:
     def step(self, dt: float) -> None:
         for ev in self.v.step(dt):
             if ev.kind == "reached":
-                # The reading first, so a planner has it when it handles the event.
+                # Position and reading first, so a planner has both, taken at this very
+                # moment, when it handles the event (streamed positions can be far older
+                # in simulated time at a high speedup).
+                self.send_position()
                 self.send_reading()
                 self.mav.mission_item_reached_send(ev.seq)
                 self.send_mission_current()

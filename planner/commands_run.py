@@ -1,0 +1,230 @@
+"""`gpht run`: the whole loop on one machine: a stub fleet, one planner per vehicle, and
+the report.
+
+It starts `gpht stub` with N vehicles and N `gpht plan` processes (each with its own
+UDP peer port, told about the others), waits for them, stops everything it started,
+and then scores the run against the truth, which only the stub and this command know:
+a table per agent and for the team, `summary.json`, the figures and, per agent, the
+executed `.plan` (written by its planner).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from planner import figures, metrics
+from planner.agent import AgentConfig
+from planner.commands_offline import agent_table
+from planner.errors import GphtError
+from planner.processes import ProcessGroup, free_udp_ports, gpht_command, wait_for_line
+from planner.record import AgentRecord, RunRecord
+from planner.restore import rebuild
+from planner.scenario import Scenario, field_of, homes, initial_plans, load
+from planner.store import Store
+
+RUN_KEYS = ("rmse", "l2_error", "inside_count", "inside_intensity", "uploads",
+            "mission_time_s", "latency_p50_ms", "latency_p99_ms")
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("run", help="stub fleet + one planner per vehicle, then the report")
+    p.add_argument("--config", default="missions/paper.toml", help="scenario TOML file")
+    p.add_argument("--speedup", type=float, default=50.0, help="stub simulated/wall time")
+    p.add_argument("--out", type=Path, help="run folder (default runs/ID)")
+    p.add_argument("--personality", choices=("ardupilot", "px4"), default="ardupilot")
+    p.add_argument("--timeout", type=float, default=600.0, help="wall seconds for the run")
+    p.set_defaults(func=cmd_run)
+
+
+def new_run_id() -> str:
+    return datetime.now(UTC).strftime("%Y%m%d-%H%M%S-") + f"{time.time_ns() % 10**6:06d}"
+
+
+def own_count(path: Path, agent: int) -> int:
+    """Own measurements in a planner's store so far (0 if it has none yet)."""
+    if not path.exists():
+        return 0
+    try:
+        s = Store(path)
+        try:
+            return sum(1 for m in s.measurements() if m.measurement.origin == agent)
+        finally:
+            s.close()
+    except Exception:  # noqa: BLE001 - a store being created is simply not readable yet
+        return 0
+
+
+def cmd_run(args) -> int:
+    s = load(args.config)
+    n = s.scenario["agents"]
+    run_id = new_run_id()
+    out: Path = args.out or Path("runs") / run_id
+    out.mkdir(parents=True, exist_ok=True)
+    console = Console()
+    group = ProcessGroup()
+    failures: list[str] = []
+    started = time.monotonic()
+    try:
+        vehicle_ports = free_udp_ports(n, consecutive=True)
+        peer_ports = free_udp_ports(n)
+        stub_log = out / "stub.log"
+        stub = group.start(gpht_command(
+            "stub", "--config", s.path, "--vehicles", n, "--port", vehicle_ports[0],
+            "--speedup", args.speedup, "--personality", args.personality,
+            "--truth-log", out / "truth.jsonl"), stub_log)
+        try:
+            wait_for_line(stub, stub_log, "stub ready", 30.0)
+        except RuntimeError as exc:
+            raise GphtError(f"stub did not start: {exc}") from None
+        planners = []
+        for i in range(1, n + 1):
+            peers = ",".join(f"127.0.0.1:{peer_ports[j - 1]}" for j in range(1, n + 1) if j != i)
+            argv = gpht_command(
+                "plan", "--config", s.path, "--agent", i,
+                "--connect", f"udpout:127.0.0.1:{vehicle_ports[i - 1]}",
+                "--listen", f"127.0.0.1:{peer_ports[i - 1]}", "--peers", peers,
+                "--out", out, "--run-id", run_id)
+            planners.append(group.start(argv, out / f"agent-{i}.log"))
+        console.print(f"run {run_id}: {n} vehicles ({args.personality}, speedup "
+                      f"{args.speedup:g}) in {out}")
+        total = n * s.scenario["n_trn"]
+        with Progress(TextColumn("measurements"), BarColumn(), MofNCompleteColumn(),
+                      TimeElapsedColumn(), console=console, transient=True) as bar:
+            task = bar.add_task("run", total=total)
+            while any(p.poll() is None for p in planners):
+                if time.monotonic() - started > args.timeout:
+                    raise GphtError(f"run did not finish within {args.timeout:g} s; "
+                                    f"logs in {out}")
+                if stub.poll() is not None:
+                    raise GphtError(f"stub exited with status {stub.returncode}; "
+                                    f"see {stub_log}")
+                done = sum(own_count(out / f"agent-{i}.sqlite", i) for i in range(1, n + 1))
+                bar.update(task, completed=done)
+                time.sleep(0.5)
+        for i, p in enumerate(planners, start=1):
+            if p.returncode != 0:
+                lines = (out / f"agent-{i}.log").read_text().strip().splitlines()
+                failures.append(f"agent {i}: exit {p.returncode}: "
+                                f"{lines[-1] if lines else 'no output'}")
+    except KeyboardInterrupt:
+        group.stop_all()
+        console.print(f"interrupted; stopped every process; partial run in {out}")
+        return 130
+    finally:
+        group.stop_all()
+    wall = time.monotonic() - started
+    rec, per_agent, latencies = score(s, out)
+    team = team_summary(per_agent, latencies)
+    summary = {"team": team, "agents": per_agent}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    figures.run_figures(rec, out)
+    console.print(agent_table(rec, f"run {run_id}: {s.scenario['name']}"))
+    console.print(run_table(per_agent, team))
+    console.print(f"wall time {wall:.1f} s; wrote {out / 'summary.json'}, figures, "
+                  f"agent-I.sqlite and agent-I.plan in {out}")
+    for f in failures:
+        console.print(f"[red]{f}[/red]")
+    return 1 if failures else 0
+
+
+def score(s: Scenario, out: Path) -> tuple[RunRecord, list[dict[str, float]], list[float]]:
+    """Score every agent's store against the truth: the RunRecord for the figures, and
+    the per-agent figures of summary.json, and every upload's decision latency."""
+    g = field_of(s)
+    truth = g(s.test_points())
+    plans0, homes0 = initial_plans(s), homes(s)
+    records, per_agent, latencies = [], [], []
+    for i in range(1, s.scenario["agents"] + 1):
+        path = out / f"agent-{i}.sqlite"
+        if not path.exists():
+            continue
+        store = Store(path)
+        try:
+            cfg = AgentConfig.from_scenario(s, i)
+            state, rmse, l2 = errors_per_step(cfg, store, plans0[i - 1], homes0[i - 1], truth)
+            relocations = sum(int(r.split()[1]) for _, _, r, _ in store.plans()
+                              if r.startswith("relocated"))
+            uploads = [u for u in store.uploads() if u["outcome"] == "accepted"]
+            lat = [u["latency_ms"] for u in uploads if u["latency_ms"] is not None]
+            latencies.extend(lat)
+            own = [m for m in store.measurements() if m.measurement.origin == i]
+            times = [m.sim_time_s for m in own if m.sim_time_s is not None]
+            start_s = store.meta().get("mission_start_s")
+            mission_time = (times[-1] - (start_s if start_s is not None else times[0])
+                            if times else math.nan)
+        finally:
+            store.close()
+        executed = np.array(state.executed).reshape(-1, 2)
+        values = g(executed) if len(executed) else np.zeros(0)
+        rec = AgentRecord(
+            agent=i, initial_plan=plans0[i - 1], executed=executed, values=values,
+            rmse=np.array(rmse), l2=np.array(l2), mean=state.mean.copy(),
+            var=state.var.copy(), circles=state.circles,
+            relocations=relocations,
+        )
+        records.append(rec)
+        count, intensity = metrics.inside(values, cfg.threshold)
+        per_agent.append({
+            "agent": i,
+            "rmse": float(rmse[-1]) if rmse else math.nan,
+            "l2_error": float(l2[-1]) if l2 else math.nan,
+            "inside_count": count, "inside_intensity": intensity,
+            "uploads": len(uploads), "mission_time_s": float(mission_time),
+            "latency_p50_ms": float(np.percentile(lat, 50)) if lat else math.nan,
+            "latency_p99_ms": float(np.percentile(lat, 99)) if lat else math.nan,
+            "measurements": len(own),
+        })
+    if not records:
+        raise GphtError(f"no planner store in {out}")
+    cfg0 = AgentConfig.from_scenario(s, 1)
+    rec = RunRecord("run:" + s.scenario["method"], s.scenario["seed"], cfg0.threshold,
+                    cfg0.extent, cfg0.grid_shape, truth, records)
+    return rec, per_agent, latencies
+
+
+def errors_per_step(cfg: AgentConfig, store: Store, plan0: np.ndarray, home0: np.ndarray,
+                    truth: np.ndarray):
+    """Rebuild the agent from its store; its RMSE and L2 error after every step."""
+    rmse: list[float] = []
+    l2: list[float] = []
+
+    def on_step(_k: int, st) -> None:
+        rmse.append(metrics.rmse(truth, st.mean))
+        l2.append(metrics.l2_error(truth, st.mean))
+
+    return rebuild(cfg, store, plan0, home0, on_step=on_step), rmse, l2
+
+
+def team_summary(per_agent: list[dict[str, float]], latencies: list[float]) -> dict[str, float]:
+    """Errors averaged, counts summed, mission time the longest, latency over all uploads."""
+    team: dict[str, float] = {}
+    for k in ("rmse", "l2_error"):
+        team[k] = float(np.mean([a[k] for a in per_agent]))
+    for k in ("inside_count", "inside_intensity", "uploads", "measurements"):
+        team[k] = float(np.sum([a[k] for a in per_agent]))
+    team["mission_time_s"] = float(np.max([a["mission_time_s"] for a in per_agent]))
+    for k, q in (("latency_p50_ms", 50), ("latency_p99_ms", 99)):
+        team[k] = float(np.percentile(latencies, q)) if latencies else math.nan
+    return team
+
+
+def run_table(per_agent: list[dict[str, float]], team: dict[str, float]):
+    from rich.table import Table
+
+    t = Table(title="flight")
+    keys = ("uploads", "mission_time_s", "latency_p50_ms", "latency_p99_ms")
+    t.add_column("agent")
+    for k in keys:
+        t.add_column(k, justify="right")
+    for a in per_agent:
+        t.add_row(str(a["agent"]), *(f"{a[k]:.4g}" for k in keys))
+    t.add_row("team", *(f"{team[k]:.4g}" for k in keys), style="bold")
+    return t

@@ -1,0 +1,88 @@
+"""Child processes of `gpht run`: start them, wait for a ready line, stop them by pid.
+
+Every process started here is tracked in a `ProcessGroup`, and `stop_all` ends each one
+by its own pid (SIGTERM, then SIGKILL after a grace period), so that Ctrl-C or a failure
+never leaves a stub or a planner behind.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+
+def gpht_command(*args: object) -> list[str]:
+    """The argv that runs `gpht ARGS` with this interpreter."""
+    return [sys.executable, "-m", "planner.cli", *map(str, args)]
+
+
+def free_udp_ports(count: int, consecutive: bool = False) -> list[int]:
+    """Ports on 127.0.0.1 that are free now (and consecutive, if asked)."""
+    for _ in range(200):
+        socks: list[socket.socket] = []
+        try:
+            first = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            first.bind(("127.0.0.1", 0))
+            socks.append(first)
+            base = first.getsockname()[1]
+            for k in range(1, count):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                s.bind(("127.0.0.1", base + k if consecutive else 0))
+                socks.append(s)
+            return [s.getsockname()[1] for s in socks]
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError(f"no {count} free UDP ports found")
+
+
+@dataclass
+class ProcessGroup:
+    """The processes one run started."""
+
+    procs: list[subprocess.Popen] = field(default_factory=list)
+
+    def start(self, argv: list[str], log: Path) -> subprocess.Popen:
+        """Start `argv` with stdout and stderr to the file `log`."""
+        with open(log, "w") as out:
+            p = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, text=True,
+                                 stdin=subprocess.DEVNULL,
+                                 env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.procs.append(p)
+        return p
+
+    def stop(self, p: subprocess.Popen, grace: float = 5.0) -> None:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+            try:
+                p.wait(grace)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+    def stop_all(self, grace: float = 5.0) -> None:
+        for p in reversed(self.procs):
+            self.stop(p, grace)
+
+
+def wait_for_line(p: subprocess.Popen, log: Path, marker: str, timeout: float) -> list[str]:
+    """Wait until `p`'s log file has a line containing `marker`; its lines so far."""
+    deadline = time.monotonic() + timeout
+    lines: list[str] = []
+    while time.monotonic() < deadline:
+        lines = log.read_text().splitlines() if log.exists() else []
+        if any(marker in line for line in lines):
+            return lines
+        if p.poll() is not None:
+            break
+        time.sleep(0.05)
+    tail = " | ".join(lines[-3:]) or "no output"
+    raise RuntimeError(f"no {marker!r} line within {timeout:g} s ({tail})")
