@@ -118,8 +118,12 @@ def blueprint(agents: list[int]):
     )
 
 
-def _open_stream(path: Path, run_id: str, agents: list[int], connect: str | None):
+def _open_stream(path: Path, run_id: str, agents: list[int], connect: str | None,
+                 strict: bool):
     import rerun as rr
+
+    if strict:  # process-wide: archetypes are checked when built, before any log call
+        rr.set_strict_mode(True)
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -176,6 +180,12 @@ class _Logger:
                                                 colormap="viridis", depth_range=[lo, hi]),
                   static=True)
 
+    def flush(self) -> None:
+        """Push everything logged so far to the file (and viewer): after a flush, a killed
+        process leaves a file that replays up to this point."""
+        if self._rec is not None:
+            self._rec.flush()
+
     def close(self) -> None:
         """Flush and write the file's footer. Safe to call twice."""
         if self._rec is not None:
@@ -202,7 +212,7 @@ class WorldLogger(_Logger):
         path = Path(path)
         if path.suffix != ".rrd":
             path = path / WORLD_FILE
-        return cls(_open_stream(path, run_id, agents, connect), "/events/world", strict)
+        return cls(_open_stream(path, run_id, agents, connect, strict), "/events/world", strict)
 
     def log_config(self, *, name: str, method: str, seed: int, threshold: float,
                    grid_shape: tuple[int, int], extent: Extent, agents: int) -> None:
@@ -245,7 +255,8 @@ class AgentLogger(_Logger):
         `path`: a run folder (the file is `agent-I.rrd` in it) or a .rrd path.
         `connect`: a viewer URL (`rerun+http://HOST:PORT/proxy`) to send to as well.
         `enabled=False`: a logger whose calls do nothing (and rerun is never imported).
-        `strict`: malformed log calls raise instead of warning (tests).
+        `strict`: malformed log calls raise instead of warning (tests); this turns on
+            rerun's strict mode for the whole process.
         `agents`: every agent of the run, for the stored blueprint (default: this one).
         `value_range`: the colour range of the estimate (e.g. the field's bounds).
         """
@@ -254,7 +265,7 @@ class AgentLogger(_Logger):
         path = Path(path)
         if path.suffix != ".rrd":
             path = agent_file(path, config.agent)
-        rec = _open_stream(path, run_id, agents or [config.agent], connect)
+        rec = _open_stream(path, run_id, agents or [config.agent], connect, strict)
         return cls(rec, config, strict, value_range)
 
     def _px(self, points: np.ndarray) -> np.ndarray:
@@ -291,6 +302,9 @@ class AgentLogger(_Logger):
                       "points": plan.ravel(),
                       "home": np.asarray(state.position, np.float64).ravel()}),
                   static=True)
+        # The static part goes to the file now, so that even a process killed early
+        # leaves a file that says which agent and GP it was.
+        self._rec.flush()
 
     def log_step(self, state: AgentState, result: StepResult, sim_time: float = 0.0,
                  metrics: dict[str, float] | None = None) -> None:

@@ -1,0 +1,302 @@
+"""Recording with Rerun and replaying the files: real .rrd files, strict mode, no mocks.
+
+Log then replay gives back the same metrics in every sharing mode; a file cut short
+(bytes off the end, or a writer killed with SIGKILL) replays up to its last whole step;
+a tampered estimate is reported with its agent and step; `--rerun off` writes nothing.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+import rerun as rr
+from rerun.chunk import Chunk, RrdReader
+
+from planner import replay
+from planner.rerun_log import (
+    AgentLogger,
+    RerunTarget,
+    agent_file,
+    finish_recording,
+    merge_recordings,
+)
+from planner.scenario import validate
+from planner.simulate import simulate
+
+REPO = Path(__file__).resolve().parents[1]
+GPHT = [sys.executable, "-m", "planner.cli"]
+STEPS = 14
+
+
+def scenario(mode: str = "average", agents: int = 3, method: str = "gpht"):
+    # A large R_c so that agents meet within a few steps and sharing is exercised.
+    return validate({
+        "scenario": {"name": "tiny", "seed": 2, "agents": agents, "n_trn": STEPS,
+                     "method": method},
+        "domain": {"grid": 24}, "field": {"kind": "paper"},
+        "sharing": {"mode": mode, "R_c": 0.6},
+    })
+
+
+def record(tmp: Path, s, run_id: str = "test-run"):
+    target = RerunTarget(tmp, run_id, strict=True)
+    rec = simulate(s, rerun=target)
+    return rec, target
+
+
+def gpht(*args, cwd=REPO, timeout=60):
+    return subprocess.run([*GPHT, *map(str, args)], capture_output=True, text=True, cwd=cwd,
+                          timeout=timeout)
+
+
+@pytest.mark.parametrize("mode", ["none", "data", "average"])
+def test_log_then_replay_gives_the_same_metrics(tmp_path, mode):
+    rec, _ = record(tmp_path, scenario(mode))
+    run = replay.load([tmp_path])
+    r = replay.replay(run)
+    assert r.mismatches == []
+    assert r.checked == 3 * STEPS and set(r.steps.values()) == {STEPS - 1}
+    assert r.record.team() == rec.team()
+    for live, again in zip(rec.agents, r.record.agents, strict=True):
+        assert again.agent == live.agent
+        np.testing.assert_array_equal(again.rmse, live.rmse)
+        np.testing.assert_array_equal(again.mean, live.mean)
+        np.testing.assert_array_equal(again.executed, live.executed)
+        np.testing.assert_array_equal(again.initial_plan, live.initial_plan)
+        np.testing.assert_allclose(again.circles, live.circles)
+    if mode != "none":
+        assert rec.team()["peers_met"] > 0
+    priors = sum(row.get("prior_mean") is not None
+                 for a in run.agents.values() for row in a.rows.values())
+    assert (priors > 0) == (mode == "average")
+
+
+def test_merged_file_replays_like_its_parts_and_holds_a_blueprint(tmp_path):
+    rec, target = record(tmp_path / "run", scenario("data"))
+    merged = finish_recording(target, str(tmp_path / "run"))
+    assert merged == tmp_path / "run" / "run.rrd"
+    reader = RrdReader(merged)
+    assert [s.recording_id for s in reader.recordings()] == ["test-run"]
+    assert reader.blueprints()
+    r = replay.replay(replay.load([merged]))
+    assert r.mismatches == [] and r.record.team() == rec.team()
+    # the folder now replays from run.rrd alone
+    assert replay.run_files([tmp_path / "run"]) == [merged]
+
+
+def _cut(src: Path, dst: Path, keep: int) -> Path:
+    dst.write_bytes(src.read_bytes()[:keep])
+    return dst
+
+
+def _planner_like(folder: Path, steps: int) -> list[float]:
+    """Drive one agent as a planner process does, flushing after every step (so each
+    step is its own chunks in the file); returns the rmse after each step."""
+    from planner import metrics
+    from planner.agent import AgentConfig, new_agent, step
+    from planner.rerun_log import WorldLogger
+    from planner.scenario import field_of, homes, initial_plans
+
+    s = scenario("none", agents=1)
+    g = field_of(s)
+    truth = g(s.test_points())
+    with WorldLogger.open(folder, "planner", agents=[1], strict=True) as w:
+        w.log_truth(truth, (24, 24))
+    a = new_agent(AgentConfig.from_scenario(s, 1), initial_plans(s)[0], homes(s)[0])
+    rmse = []
+    with AgentLogger.open(folder, "planner", a.config, strict=True) as log:
+        log.log_start(a)
+        for k in range(steps):
+            p = a.plan[0]
+            log.log_step(a, step(a, p, float(g(p))), sim_time=2.0 * k)
+            log.flush()
+            rmse.append(metrics.rmse(truth, a.mean))
+    return rmse
+
+
+def test_truncated_file_replays_up_to_its_last_whole_step(tmp_path):
+    rmse = _planner_like(tmp_path / "run", STEPS)
+    src = agent_file(tmp_path / "run", 1)
+    size = src.stat().st_size
+    lasts = []
+    for frac in (0.3, 0.5, 0.7, 0.9, 0.999):
+        cut = _cut(src, tmp_path / f"cut-{frac}.rrd", int(size * frac))
+        r = replay.replay(replay.load([cut, tmp_path / "run" / "world.rrd"]))
+        last = r.last_whole[1]
+        assert r.mismatches == [] and r.steps[1] == last
+        np.testing.assert_array_equal(r.record.agents[0].rmse, rmse[: last + 1])
+        lasts.append(last)
+    # later cuts keep more; early ones lose steps; cutting the footer costs at most one
+    assert lasts == sorted(lasts) and 0 < lasts[0] < STEPS - 2 <= lasts[-1]
+
+
+def test_truncated_simulator_recording_still_reads(tmp_path):
+    # The simulator does not flush per step, so many steps share a chunk; a cut file
+    # either replays a prefix or says that nothing whole is left, never a traceback.
+    rec, _ = record(tmp_path / "run", scenario("none", agents=1))
+    src = agent_file(tmp_path / "run", 1)
+    cut = _cut(src, tmp_path / "cut.rrd", int(src.stat().st_size * 0.999))
+    try:
+        r = replay.replay(replay.load([cut, tmp_path / "run" / "world.rrd"]))
+    except replay.ReplayError as exc:
+        assert "no agent has a whole step" in str(exc)
+    else:
+        last = r.last_whole[1]
+        np.testing.assert_array_equal(r.record.agents[0].rmse, rec.agents[0].rmse[: last + 1])
+
+
+def test_file_of_a_killed_writer_replays(tmp_path):
+    # A planner-like process: logs 6 steps, flushes, then waits to be killed (no footer).
+    child = textwrap.dedent(f"""
+        import sys, time
+        from pathlib import Path
+        import numpy as np
+        from planner.agent import AgentConfig, new_agent, step
+        from planner.rerun_log import AgentLogger, WorldLogger
+        from planner.scenario import field_of, homes, initial_plans, validate
+        s = validate({{"scenario": {{"agents": 1, "n_trn": 20, "seed": 4}},
+                       "domain": {{"grid": 20}}}})
+        g = field_of(s)
+        folder = Path({str(tmp_path)!r})
+        with WorldLogger.open(folder, "killed", agents=[1], strict=True) as w:
+            w.log_truth(g(s.test_points()), (20, 20))
+        a = new_agent(AgentConfig.from_scenario(s, 1), initial_plans(s)[0], homes(s)[0])
+        log = AgentLogger.open(folder, "killed", a.config, strict=True)
+        log.log_start(a)
+        for k in range(6):
+            p = a.plan[0]
+            log.log_step(a, step(a, p, float(g(p))), sim_time=float(k))
+        log.flush()
+        print("flushed", flush=True)
+        time.sleep(60)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", child], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "flushed", proc.stderr.read()
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)
+    f = agent_file(tmp_path, 1)
+    assert f.read_bytes()[-8:-4] != b"FOOT"  # no footer was written
+    r = replay.replay(replay.load([tmp_path]))
+    assert r.mismatches == [] and r.last_whole[1] == 5 and r.has_truth
+
+
+def _tamper(src: Path, dst: Path, entity: str, step: int, run_id: str) -> None:
+    """Rewrite `src` into `dst` with one float64 of the estimate image at `step` changed."""
+    chunks = []
+    for c in RrdReader(src).stream().to_chunks():
+        b = c.to_record_batch()
+        if c.entity_path == entity and step in b.column("step").to_pylist():
+            row = b.column("step").to_pylist().index(step)
+            i = b.schema.get_field_index("DepthImage:buffer")
+            col = b.column(i)
+            inner = col.values
+            data = np.array(inner.values.to_numpy(zero_copy_only=False), dtype=np.uint8)
+            start = inner.offsets[col.offsets[row].as_py()].as_py()
+            pixels = data[start:start + 8 * 10].view(np.float64)
+            pixels[3] += 1e-6
+            new_inner = pa.ListArray.from_arrays(inner.offsets, pa.array(data, pa.uint8()),
+                                                 type=inner.type)
+            new_col = pa.ListArray.from_arrays(col.offsets, new_inner, type=col.type)
+            b = b.set_column(i, b.schema.field(i), new_col)
+            c = Chunk.from_record_batch(b, entity_path=entity)[0]
+        chunks.append(c)
+    rec = rr.RecordingStream("gpht", recording_id=run_id, send_properties=False)
+    rec.save(dst)
+    rec.send_chunks(chunks)
+    rec.disconnect()
+
+
+def test_tampered_estimate_is_reported_with_agent_and_step(tmp_path):
+    record(tmp_path / "run", scenario("data", agents=2))
+    files = [tmp_path / "run" / "world.rrd", agent_file(tmp_path / "run", 1),
+             tmp_path / "agent-2-tampered.rrd"]
+    _tamper(agent_file(tmp_path / "run", 2), files[2], "/agents/2/estimate", 6, "test-run")
+    r = replay.replay(replay.load(files))
+    assert [(m.agent, m.step) for m in r.mismatches] == [(2, 6)]
+    assert abs(r.mismatches[0].max_diff - 1e-6) < 1e-9
+
+    out = gpht("replay", *files, "--out", tmp_path / "figs")
+    assert out.returncode == 3, out.stderr
+    assert "agent 2 step 6" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "figs").exists()
+
+
+def test_cli_sim_records_and_replay_prints_the_same_table(tmp_path, small_config):
+    run_dir = tmp_path / "runs" / "one"
+    sim = gpht("sim", "--config", small_config, "--rerun", run_dir)
+    assert sim.returncode == 0, sim.stderr
+    assert {p.name for p in run_dir.glob("*.rrd")} == {
+        "world.rrd", "agent-1.rrd", "agent-2.rrd", "run.rrd"}
+    rep = gpht("replay", run_dir)
+    assert rep.returncode == 0, rep.stderr
+    table = lambda text: [ln for ln in text.splitlines() if ln.startswith(("│", "┃"))]  # noqa: E731
+    assert table(rep.stdout) == table(sim.stdout)
+    assert len(list((run_dir / "replay").glob("fig*.png"))) == 5
+    assert (run_dir / "replay" / "summary.json").exists()
+
+    early = gpht("replay", run_dir, "--step", 4, "--out", tmp_path / "early")
+    assert early.returncode == 0, early.stderr
+    assert "step 4" in early.stdout and (tmp_path / "early" / "fig5_error_per_step.png").exists()
+
+
+def test_cli_rerun_to_one_file(tmp_path, small_config):
+    out = tmp_path / "one.rrd"
+    sim = gpht("sim", "--config", small_config, "--rerun", out)
+    assert sim.returncode == 0, sim.stderr
+    assert [p.name for p in tmp_path.iterdir() if p.name != "small.toml"] == ["one.rrd"]
+    r = replay.replay(replay.load([out]))
+    assert r.mismatches == [] and len(r.record.agents) == 2
+
+
+def test_rerun_off_writes_nothing_and_never_loads_rerun(tmp_path, small_config):
+    before = set(tmp_path.rglob("*"))
+    sim = gpht("sim", "--config", small_config, "--rerun", "off", cwd=tmp_path)
+    assert sim.returncode == 0, sim.stderr
+    assert set(tmp_path.rglob("*")) == before
+    probe = subprocess.run([sys.executable, "-c", textwrap.dedent(f"""
+        import sys
+        from planner.scenario import load
+        from planner.simulate import simulate
+        from planner.rerun_log import AgentLogger
+        from planner.agent import AgentConfig
+        s = load({str(small_config)!r})
+        simulate(s)
+        log = AgentLogger.open({str(tmp_path)!r}, "x", AgentConfig.from_scenario(s, 1),
+                               enabled=False)
+        log.log_event("upload", "nothing"); log.close()
+        print("rerun" in sys.modules)
+    """)], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert probe.stdout.strip() == "False", probe.stderr
+    assert set(tmp_path.rglob("*")) == before
+
+
+def test_strict_mode_turns_a_malformed_log_call_into_an_error(tmp_path):
+    s = scenario("none", agents=1)
+    from planner.agent import AgentConfig
+
+    log = AgentLogger.open(tmp_path, "strict", AgentConfig.from_scenario(s, 1), strict=True)
+    with pytest.raises(Exception):  # noqa: B017 - rerun raises its own error types
+        log._log("/agents/1/bad", rr.Points2D(positions=[[1.0, 2.0, 3.0]]))
+    log.close()
+
+
+def test_merge_recordings_of_a_footerless_part(tmp_path):
+    rmse = _planner_like(tmp_path / "run", STEPS)
+    part = agent_file(tmp_path / "run", 1)
+    _cut(part, part, int(part.stat().st_size * 0.5))
+    merged = merge_recordings(sorted((tmp_path / "run").glob("*.rrd")), tmp_path / "m.rrd",
+                              "planner")
+    assert RrdReader(merged).blueprints()
+    r = replay.replay(replay.load([merged]))
+    last = r.last_whole[1]
+    assert 0 < last < STEPS - 2 and r.mismatches == [] and r.has_truth
+    np.testing.assert_array_equal(r.record.agents[0].rmse, rmse[: last + 1])
