@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/gpht compare --config missions/paper.toml --seeds 20 --out runs/compare
+	$(BIN)/gpht run --config missions/paper.toml
 
 test: $(STAMP)
 	$(BIN)/ruff check planner vehicle_io sim_stub tests bench

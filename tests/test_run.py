@@ -1,0 +1,129 @@
+"""`gpht run` and `gpht plan` end to end against the real stub, over real MAVLink on
+loopback: parity with the offline simulator, both personalities, and the failure paths."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner.scenario import load
+from planner.simulate import simulate
+from sim_stub.testing import StubProcess, free_udp_base
+from vehicle_io.missionfiles import read_plan
+
+GPHT = [sys.executable, "-m", "planner.cli"]
+
+# Sharing off: parity then isolates what flight changes (readings taken where the
+# vehicle reached the waypoint); with sharing on, peers' timing differs as well.
+PARITY = """
+[scenario]
+name = "parity"
+seed = 3
+agents = 2
+n_trn = 25
+[field]
+kind = "paper"
+[sharing]
+mode = "none"
+"""
+
+
+@pytest.fixture
+def parity_config(tmp_path: Path) -> Path:
+    p = tmp_path / "parity.toml"
+    p.write_text(PARITY)
+    return p
+
+
+def gpht(*args, timeout=240):
+    return subprocess.run([*GPHT, *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("personality", ["ardupilot", "px4"])
+def test_run_agrees_with_the_offline_sim(parity_config, tmp_path, personality):
+    out = tmp_path / "run"
+    r = gpht("run", "--config", parity_config, "--speedup", 100, "--out", out,
+             "--personality", personality)
+    assert r.returncode == 0, r.stdout + r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) == {"team", "agents"} and len(summary["agents"]) == 2
+    for key in ("rmse", "l2_error", "inside_count", "inside_intensity", "uploads",
+                "mission_time_s", "latency_p50_ms", "latency_p99_ms"):
+        assert key in summary["team"]
+        assert all(key in a for a in summary["agents"])
+
+    sim = simulate(load(parity_config))
+    for a, s_agent in zip(summary["agents"], sim.agents, strict=True):
+        assert a["measurements"] == 25
+        assert a["rmse"] == pytest.approx(s_agent.rmse[-1], rel=0.10)
+        assert abs(a["inside_count"] - int(np.sum(s_agent.values > 1.0))) <= 2
+        assert a["uploads"] >= 1 and a["mission_time_s"] > 0
+
+    for i in (1, 2):
+        plan = read_plan(out / f"agent-{i}.plan")
+        assert len([it for it in plan.items if it.command == 16]) >= 25
+        db = sqlite3.connect(out / f"agent-{i}.sqlite")
+        assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+        assert db.execute("SELECT value FROM meta WHERE key='status'").fetchone()[0] == '"done"'
+        own = db.execute("SELECT COUNT(*) FROM measurements WHERE origin=?", (i,)).fetchone()
+        assert own[0] == 25
+        outcomes = {o for (o,) in db.execute("SELECT outcome FROM uploads")}
+        assert outcomes == {"accepted"}
+    assert len(list(out.glob("fig*.png"))) == 5
+    assert "team" in r.stdout and "latency_p50_ms" in r.stdout
+
+
+def assert_failed_cleanly(r, store: Path, words: str):
+    assert r.returncode != 0
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+    db = sqlite3.connect(store)
+    assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+    status = json.loads(db.execute("SELECT value FROM meta WHERE key='status'").fetchone()[0])
+    assert status.startswith("failed")
+
+
+@pytest.mark.timeout(60)
+def test_plan_without_a_vehicle_fails_with_one_line(parity_config, tmp_path):
+    port = free_udp_base(1)
+    r = gpht("plan", "--config", parity_config, "--agent", 1, "--connect",
+             f"udpout:127.0.0.1:{port}", "--out", tmp_path, "--heartbeat-timeout", 2)
+    assert_failed_cleanly(r, tmp_path / "agent-1.sqlite", "no heartbeat")
+
+
+@pytest.mark.timeout(60)
+def test_plan_against_the_wrong_system_id(parity_config, tmp_path):
+    stub = StubProcess("--config", str(parity_config), "--speedup", "20", vehicles=1)
+    try:
+        r = gpht("plan", "--config", parity_config, "--agent", 1, "--system-id", 7,
+                 "--connect", f"udpout:127.0.0.1:{stub.port}", "--out", tmp_path,
+                 "--heartbeat-timeout", 3)
+    finally:
+        stub.stop()
+    assert_failed_cleanly(r, tmp_path / "agent-1.sqlite", "wrong system id")
+
+
+@pytest.mark.timeout(120)
+def test_plan_whose_mission_is_rejected(parity_config, tmp_path):
+    # The vehicle's geofence is a 50 m square; the planner's area is 200 m wide.
+    strict = tmp_path / "strict.toml"
+    strict.write_text(PARITY + "[world]\nside_m = 50.0\nfence_margin_m = 0.0\n")
+    stub = StubProcess("--config", str(strict), "--speedup", "20", vehicles=1)
+    try:
+        r = gpht("plan", "--config", parity_config, "--agent", 1,
+                 "--connect", f"udpout:127.0.0.1:{stub.port}", "--out", tmp_path)
+    finally:
+        stub.stop()
+    assert_failed_cleanly(r, tmp_path / "agent-1.sqlite", "MAV_MISSION_INVALID_PARAM")
+    db = sqlite3.connect(tmp_path / "agent-1.sqlite")
+    (outcome,) = db.execute("SELECT outcome FROM uploads").fetchone()
+    assert outcome.startswith("failed")
