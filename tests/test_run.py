@@ -127,3 +127,56 @@ def test_plan_whose_mission_is_rejected(parity_config, tmp_path):
     db = sqlite3.connect(tmp_path / "agent-1.sqlite")
     (outcome,) = db.execute("SELECT outcome FROM uploads").fetchone()
     assert outcome.startswith("failed")
+
+
+def children_of(pid: int) -> list[int]:
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True,
+                         text=True).stdout
+    return [int(p) for p in out.split()]
+
+
+def alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.timeout(120)
+def test_ctrl_c_stops_every_process_and_leaves_a_readable_folder(parity_config, tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    p = subprocess.Popen([*GPHT, "run", "--config", str(parity_config), "--speedup", "20",
+                          "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                         text=True)
+    try:
+        deadline = time.monotonic() + 60
+        kids: list[int] = []
+        while time.monotonic() < deadline:
+            kids = children_of(p.pid)
+            db = out / "agent-1.sqlite"
+            if len(kids) == 3 and db.exists():
+                try:
+                    n = sqlite3.connect(db).execute("SELECT COUNT(*) FROM measurements")
+                    if n.fetchone()[0] >= 2:
+                        break
+                except sqlite3.OperationalError:
+                    pass  # the planner is still creating its tables
+            time.sleep(0.2)
+        assert len(kids) == 3, "expected a stub and two planners"
+        p.send_signal(signal.SIGINT)
+        output, _ = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130
+    assert "interrupted" in output and "Traceback" not in output
+    time.sleep(0.5)
+    assert not [k for k in kids if alive(k)]
+    for i in (1, 2):
+        db = sqlite3.connect(out / f"agent-{i}.sqlite")
+        assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+        assert db.execute("SELECT COUNT(*) FROM measurements").fetchone()[0] >= 1
