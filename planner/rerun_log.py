@@ -118,6 +118,26 @@ def blueprint(agents: list[int]):
     )
 
 
+def check_viewer(url: str, timeout: float = 2.0) -> None:
+    """Fail early, in one line, if nothing listens at a viewer URL
+    (`rerun+http://HOST:PORT/proxy`): rerun itself would retry in the background and
+    block the first flush for 12 s."""
+    import socket
+    from urllib.parse import urlparse
+
+    from planner.errors import GphtError
+
+    u = urlparse(url.removeprefix("rerun+"))
+    if u.scheme not in ("http", "https") or not u.hostname:
+        raise GphtError(f"--rerun-connect: expected rerun+http://HOST:PORT/proxy, got {url!r}")
+    port = u.port or (443 if u.scheme == "https" else 9876)
+    try:
+        socket.create_connection((u.hostname, port), timeout=timeout).close()
+    except OSError as exc:
+        raise GphtError(f"--rerun-connect: no viewer at {url} ({exc.strerror or exc}); start "
+                        f"one with `rerun --port {port}`") from None
+
+
 def _open_stream(path: Path, run_id: str, agents: list[int], connect: str | None,
                  strict: bool):
     import rerun as rr
@@ -125,6 +145,8 @@ def _open_stream(path: Path, run_id: str, agents: list[int], connect: str | None
     if strict:  # process-wide: archetypes are checked when built, before any log call
         rr.set_strict_mode(True)
 
+    if connect:
+        check_viewer(connect)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     rec = rr.RecordingStream(APP_ID, recording_id=run_id)
@@ -139,10 +161,15 @@ def _open_stream(path: Path, run_id: str, agents: list[int], connect: str | None
 class _Logger:
     """What the agent and world loggers share: the stream, strictness, events, close."""
 
+    # A viewer that goes away must not stall or kill a planner: flushes are bounded and
+    # their errors are warnings (the file sink is flushed first, being listed first).
+    FLUSH_TIMEOUT_S = 2.0
+
     def __init__(self, rec: Any, events_path: str, strict: bool) -> None:
         self._rec = rec
         self._events = events_path
         self._strict = strict
+        self._flush_failed = False
 
     @property
     def enabled(self) -> bool:
@@ -183,13 +210,21 @@ class _Logger:
     def flush(self) -> None:
         """Push everything logged so far to the file (and viewer): after a flush, a killed
         process leaves a file that replays up to this point."""
-        if self._rec is not None:
-            self._rec.flush()
+        if self._rec is None:
+            return
+        try:
+            self._rec.flush(timeout_sec=self.FLUSH_TIMEOUT_S)
+        except Exception as exc:  # rerun raises plain exceptions for sink failures
+            if not self._flush_failed:
+                self._flush_failed = True
+                import warnings
+
+                warnings.warn(f"rerun: flush failed ({exc}); recording goes on", stacklevel=2)
 
     def close(self) -> None:
         """Flush and write the file's footer. Safe to call twice."""
         if self._rec is not None:
-            self._rec.flush()
+            self.flush()
             self._rec.disconnect()
             self._rec = None
 
@@ -304,7 +339,7 @@ class AgentLogger(_Logger):
                   static=True)
         # The static part goes to the file now, so that even a process killed early
         # leaves a file that says which agent and GP it was.
-        self._rec.flush()
+        self.flush()
 
     def log_step(self, state: AgentState, result: StepResult, sim_time: float = 0.0,
                  metrics: dict[str, float] | None = None) -> None:

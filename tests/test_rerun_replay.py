@@ -30,7 +30,6 @@ from planner.scenario import validate
 from planner.simulate import simulate
 
 REPO = Path(__file__).resolve().parents[1]
-GPHT = [sys.executable, "-m", "planner.cli"]
 STEPS = 14
 
 
@@ -50,9 +49,14 @@ def record(tmp: Path, s, run_id: str = "test-run"):
     return rec, target
 
 
-def gpht(*args, cwd=REPO, timeout=60):
-    return subprocess.run([*GPHT, *map(str, args)], capture_output=True, text=True, cwd=cwd,
-                          timeout=timeout)
+def gpht(capsys, *args) -> tuple[int, str, str]:
+    """`gpht ARGS` in this process (as the console script runs it): status, out, err."""
+    from planner.cli import main
+
+    capsys.readouterr()
+    status = main([str(a) for a in args])
+    out = capsys.readouterr()
+    return status, out.out, out.err
 
 
 @pytest.mark.parametrize("mode", ["none", "data", "average"])
@@ -215,7 +219,7 @@ def _tamper(src: Path, dst: Path, entity: str, step: int, run_id: str) -> None:
     rec.disconnect()
 
 
-def test_tampered_estimate_is_reported_with_agent_and_step(tmp_path):
+def test_tampered_estimate_is_reported_with_agent_and_step(tmp_path, capsys):
     record(tmp_path / "run", scenario("data", agents=2))
     files = [tmp_path / "run" / "world.rrd", agent_file(tmp_path / "run", 1),
              tmp_path / "agent-2-tampered.rrd"]
@@ -224,43 +228,45 @@ def test_tampered_estimate_is_reported_with_agent_and_step(tmp_path):
     assert [(m.agent, m.step) for m in r.mismatches] == [(2, 6)]
     assert abs(r.mismatches[0].max_diff - 1e-6) < 1e-9
 
-    out = gpht("replay", *files, "--out", tmp_path / "figs")
-    assert out.returncode == 3, out.stderr
-    assert "agent 2 step 6" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+    status, _, err = gpht(capsys, "replay", *files, "--out", tmp_path / "figs")
+    assert status == 3, err
+    assert "agent 2 step 6" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "figs").exists()
 
 
-def test_cli_sim_records_and_replay_prints_the_same_table(tmp_path, small_config):
+def test_cli_sim_records_and_replay_prints_the_same_table(tmp_path, small_config, capsys):
     run_dir = tmp_path / "runs" / "one"
-    sim = gpht("sim", "--config", small_config, "--rerun", run_dir)
-    assert sim.returncode == 0, sim.stderr
+    status, sim_out, err = gpht(capsys, "sim", "--config", small_config, "--rerun", run_dir)
+    assert status == 0, err
     assert {p.name for p in run_dir.glob("*.rrd")} == {
         "world.rrd", "agent-1.rrd", "agent-2.rrd", "run.rrd"}
-    rep = gpht("replay", run_dir)
-    assert rep.returncode == 0, rep.stderr
+    status, rep_out, err = gpht(capsys, "replay", run_dir)
+    assert status == 0, err
     table = lambda text: [ln for ln in text.splitlines() if ln.startswith(("│", "┃"))]  # noqa: E731
-    assert table(rep.stdout) == table(sim.stdout)
+    assert table(rep_out) and table(rep_out) == table(sim_out)
     assert len(list((run_dir / "replay").glob("fig*.png"))) == 5
     assert (run_dir / "replay" / "summary.json").exists()
 
-    early = gpht("replay", run_dir, "--step", 4, "--out", tmp_path / "early")
-    assert early.returncode == 0, early.stderr
-    assert "step 4" in early.stdout and (tmp_path / "early" / "fig5_error_per_step.png").exists()
+    status, early, err = gpht(capsys, "replay", run_dir, "--step", 4, "--out", tmp_path / "early")
+    assert status == 0, err
+    assert "step 4" in early and (tmp_path / "early" / "fig5_error_per_step.png").exists()
 
 
-def test_cli_rerun_to_one_file(tmp_path, small_config):
+def test_cli_rerun_to_one_file(tmp_path, small_config, capsys):
     out = tmp_path / "one.rrd"
-    sim = gpht("sim", "--config", small_config, "--rerun", out)
-    assert sim.returncode == 0, sim.stderr
+    status, _, err = gpht(capsys, "sim", "--config", small_config, "--rerun", out)
+    assert status == 0, err
     assert [p.name for p in tmp_path.iterdir() if p.name != "small.toml"] == ["one.rrd"]
     r = replay.replay(replay.load([out]))
     assert r.mismatches == [] and len(r.record.agents) == 2
 
 
-def test_rerun_off_writes_nothing_and_never_loads_rerun(tmp_path, small_config):
+def test_rerun_off_writes_nothing_and_never_loads_rerun(tmp_path, small_config, capsys,
+                                                        monkeypatch):
     before = set(tmp_path.rglob("*"))
-    sim = gpht("sim", "--config", small_config, "--rerun", "off", cwd=tmp_path)
-    assert sim.returncode == 0, sim.stderr
+    monkeypatch.chdir(tmp_path)
+    status, _, err = gpht(capsys, "sim", "--config", small_config, "--rerun", "off")
+    assert status == 0, err
     assert set(tmp_path.rglob("*")) == before
     probe = subprocess.run([sys.executable, "-c", textwrap.dedent(f"""
         import sys
@@ -300,3 +306,59 @@ def test_merge_recordings_of_a_footerless_part(tmp_path):
     last = r.last_whole[1]
     assert 0 < last < STEPS - 2 and r.mismatches == [] and r.has_truth
     np.testing.assert_array_equal(r.record.agents[0].rmse, rmse[: last + 1])
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_rerun_connect_tees_to_a_viewer_and_the_stream_replays(tmp_path):
+    import os
+    import shutil
+    import signal
+    import socket
+    import time
+
+    exe = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
+    if exe is None:
+        pytest.skip("no rerun executable")
+    port = _free_port()
+    received = tmp_path / "viewer.rrd"
+    # A viewer stand-in: rerun's gRPC server saving what it receives, no window.
+    server = subprocess.Popen([exe, "--port", str(port), "--save", str(received)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 15
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+                break
+            except OSError:
+                assert time.monotonic() < deadline, "rerun server did not start"
+                time.sleep(0.1)
+        target = RerunTarget(tmp_path / "run", "live", f"rerun+http://127.0.0.1:{port}/proxy",
+                             strict=True)
+        rec = simulate(scenario("data", agents=2), rerun=target)
+        time.sleep(0.5)
+    finally:
+        os.kill(server.pid, signal.SIGINT)
+        try:
+            server.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            server.kill()
+            server.wait()
+    for files in ([tmp_path / "run"], [received]):
+        r = replay.replay(replay.load(files))
+        assert r.mismatches == [] and r.record.team() == rec.team()
+
+
+def test_rerun_connect_to_no_viewer_is_a_one_line_error(tmp_path, small_config, capsys):
+    url = f"rerun+http://127.0.0.1:{_free_port()}/proxy"
+    status, _, err = gpht(capsys, "sim", "--config", small_config, "--rerun", tmp_path / "run",
+                          "--rerun-connect", url)
+    assert status == 1 and "no viewer at" in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "run").exists()
