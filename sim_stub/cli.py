@@ -23,6 +23,7 @@ from sim_stub.simvehicle import SimVehicle, StubConfig
 from sim_stub.truth_log import TruthLog
 from sim_stub.vehicle import Params, Vehicle
 from vehicle_io.geodesy import GeoFrame
+from vehicle_io.signing import read_key
 
 
 def add_parser(sub) -> None:
@@ -59,6 +60,9 @@ def add_parser(sub) -> None:
                    help="physics step in simulated seconds (default 0.02)")
     p.add_argument("--truth-log", default=None, metavar="FILE",
                    help="write true positions and events as JSON lines")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing: the file holding the 32-byte key as 64 hex "
+                        "characters (openssl rand -hex 32); accept only signed messages")
     p.add_argument("--duration", type=float, default=None,
                    help="stop after this many wall seconds (default: run until a signal)")
     p.set_defaults(func=run)
@@ -110,6 +114,8 @@ def build(args) -> tuple[list[SimVehicle], TruthLog | None]:
         fence_margin_m=w["fence_margin_m"],
     )
     out = _parse_out(args.out) if args.out else None
+    # Read before any port is opened; the key stays in memory, never printed.
+    key = read_key(args.signing_key) if args.signing_key else None
     truth = TruthLog(args.truth_log) if args.truth_log else None
     rng = random.Random(s.scenario["seed"])
     epoch_us = int(time.time() * 1e6)
@@ -128,7 +134,7 @@ def build(args) -> tuple[list[SimVehicle], TruthLog | None]:
                 bind=None if out else (args.host, args.port + i),
                 out=(out[0], out[1] + i) if out else None,
                 loss=args.loss, latency_s=args.latency / 1000.0,
-                rng=random.Random(rng.random()),
+                rng=random.Random(rng.random()), signing_key=key,
             )
         except OSError as exc:
             for v in vehicles:
@@ -157,7 +163,8 @@ def run(args) -> int:
                 where = f"udp:{host}:{port}"
             print(
                 f"vehicle {v.sysid} {where} home {v.home_lat:.7f} {v.home_lon:.7f} "
-                f"{v.geo.alt0:.1f} personality {v.p.name}",
+                f"{v.geo.alt0:.1f} personality {v.p.name}"
+                f"{' signed' if v.ep.signing else ''}",
                 flush=True,
             )
         print(f"stub ready: {len(vehicles)} vehicles, speedup {args.speedup:g}", flush=True)

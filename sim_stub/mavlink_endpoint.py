@@ -6,6 +6,11 @@ to it (as ArduPilot SITL does); with `out` set it sends to a fixed ground-statio
 instead. `loss` drops each datagram in each direction with that probability and
 `latency_s` delays it. Non-MAVLink bytes, bad CRCs and unknown message ids are counted
 and dropped; nothing a peer sends can raise out of `receive`.
+
+With `signing_key` the endpoint signs everything it sends and accepts only correctly
+signed, fresh messages (`vehicle_io.signing`); the refused ones are counted as
+`unsigned`, `bad_signature` and `replayed`. The address answered changes only for an
+accepted message, so nobody without the key can take the link over.
 """
 
 from __future__ import annotations
@@ -19,6 +24,8 @@ from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from vehicle_io.signing import SignatureGuard, enable_signing  # noqa: E402
 
 AUTOPILOT_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1
 
@@ -34,6 +41,11 @@ class Counters:
     crc_errors: int = 0
     unknown_ids: int = 0
     other_errors: int = 0
+    unsigned: int = 0  # refused by signing: no signature
+    bad_signature: int = 0  # refused by signing: wrong key or altered
+    replayed: int = 0  # refused by signing: timestamp not newer than the stream's last
+    rejected_commands: int = 0  # COMMAND_ACK other than ACCEPTED
+    rejected_mission: int = 0  # MISSION_ACK with an error result
 
     def summary(self) -> str:
         return " ".join(f"{k}={v}" for k, v in self.__dict__.items())
@@ -50,6 +62,7 @@ class Endpoint:
         loss: float = 0.0,
         latency_s: float = 0.0,
         rng: random.Random | None = None,
+        signing_key: bytes | None = None,
     ) -> None:
         self.sysid = sysid
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -67,6 +80,9 @@ class Endpoint:
         # pymavlink writes every packed message to `file`; we are that file.
         self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=AUTOPILOT_COMPONENT)
         self.mav.robust_parsing = True
+        self.signing: SignatureGuard | None = None
+        if signing_key is not None:
+            self.signing = enable_signing(self.mav, signing_key, link_id=0)
 
     @property
     def address(self) -> tuple[str, int]:
@@ -140,7 +156,9 @@ class Endpoint:
             kind = m.get_type()
             if kind == "BAD_DATA":
                 reason = str(getattr(m, "reason", ""))
-                if "CRC" in reason:
+                if "signature" in reason:
+                    pass  # counted by reason below, from the guard
+                elif "CRC" in reason:
                     self.counters.crc_errors += 1
                 elif "prefix" in reason:
                     self.counters.bad_bytes += len(m.data)
@@ -150,7 +168,11 @@ class Endpoint:
                 self.counters.unknown_ids += 1
             else:
                 good.append(m)
+        if self.signing is not None:
+            st = self.signing.stats
+            c = self.counters
+            c.unsigned, c.bad_signature, c.replayed = st.unsigned, st.bad_signature, st.replayed
         if good and self.out is None:
-            self.peer = addr  # answer whoever spoke last
+            self.peer = addr  # answer whoever spoke last, if it spoke properly
         self.counters.rx_messages += len(good)
         return good

@@ -111,8 +111,10 @@ class MissionServer:
         home_item: Callable[[], MissionItem],
         on_change: Callable[[], None],
         text: Callable[[str], None],
+        on_reject: Callable[[], None] | None = None,
     ) -> None:
         self.mav = mav
+        self.on_reject = on_reject  # counts every error MISSION_ACK we send
         self.vehicle = vehicle
         self.p = vehicle.personality
         self.checker = checker
@@ -125,6 +127,8 @@ class MissionServer:
     # ---- helpers ------------------------------------------------------------------
 
     def _ack(self, peer: tuple[int, int], result: int, mission_type: int = MISSION) -> None:
+        if result != mavlink.MAV_MISSION_ACCEPTED and self.on_reject is not None:
+            self.on_reject()
         self.mav.mission_ack_send(peer[0], peer[1], result, mission_type)
 
     def _request(self, up: _Upload, now: float) -> None:

@@ -102,7 +102,7 @@ class SimVehicle:
         self.checker = ItemChecker(geo, cfg.fence_margin_m, cfg.max_alt_m)
         self.missions = MissionServer(
             self.mav, vehicle, self.checker, self._home_item, self.send_mission_current,
-            self.text,
+            self.text, on_reject=self._count_mission_reject,
         )
         lat, lon, _ = geo.to_geodetic(*geo.from_enu(*vehicle.home), 0.0)
         self.home_lat, self.home_lon = float(lat), float(lon)
@@ -321,7 +321,12 @@ class SimVehicle:
             if mode:
                 self._set_mode(mode)
 
+    def _count_mission_reject(self) -> None:
+        self.ep.counters.rejected_mission += 1
+
     def _ack(self, m, command: int, result: int) -> None:
+        if result != ACCEPTED:
+            self.ep.counters.rejected_commands += 1
         self.mav.command_ack_send(
             command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()
         )

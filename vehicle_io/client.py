@@ -89,6 +89,8 @@ class Vehicle:
         source_system: int = DEFAULT_SOURCE_SYSTEM,
         source_component: int = DEFAULT_SOURCE_COMPONENT,
         rates_hz: dict[int, float] | None = None,
+        signing_key: bytes | None = None,
+        link_id: int = 0,
     ) -> Vehicle:
         """Open `url`, wait up to `timeout` s for system `target_system`'s HEARTBEAT
         (component 1), detect the autopilot and request telemetry rates.
@@ -96,9 +98,12 @@ class Vehicle:
         `sensor_name`: the NAMED_VALUE_FLOAT name carrying the field reading (None: ignore
         such messages). `rates_hz`: message id -> Hz (default `telemetry.DEFAULT_RATES_HZ`);
         refusals are recorded in `rate_errors`, not raised (not every autopilot streams
-        every message). Raises `NoHeartbeatError`, `WrongSystemIdError`, `LinkURLError`.
+        every message). `signing_key`: 32 bytes (`signing.read_key`) to sign everything
+        sent and accept only correctly signed messages, on signing link `link_id`.
+        Raises `NoHeartbeatError`, `WrongSystemIdError`, `LinkURLError`.
         """
-        link = Link(url, source_system, source_component)
+        link = Link(url, source_system, source_component, signing_key=signing_key,
+                    link_id=link_id)  # fmt: skip
         early: list[Any] = []
         try:
             hb = link.wait_heartbeat(target_system, timeout, on_message=early.append)

@@ -12,6 +12,12 @@ Our own ids (default 250/191) must differ from the vehicle's: MAVSDK and QGround
 ignore a system whose HEARTBEAT comes from their own ids, and we must not look like a
 vehicle. We send a GCS HEARTBEAT at 1 Hz: an `udpout` peer only learns our address from
 traffic, and autopilots use GCS heartbeats for their link-loss failsafe.
+
+With `signing_key` (32 bytes, see `signing.read_key`) the link signs everything it sends
+(MAVLink 2 signing, link id `link_id`, timestamps from the wall clock) and drops every
+message that is unsigned, wrongly signed or replayed; `signature_stats` counts them.
+A signing vehicle answers only signed traffic, so a client without the key hears
+nothing from it and `wait_heartbeat` says so (naming the refused messages if any).
 """
 
 from __future__ import annotations
@@ -22,8 +28,11 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+from planner.errors import GphtError
+
 from .errors import LinkURLError, NoHeartbeatError, VehicleIOError, WrongSystemIdError
 from .mav import mavlink, mavutil
+from .signing import SignatureGuard, SignatureStats, setup_connection
 
 DEFAULT_SOURCE_SYSTEM = 250
 DEFAULT_SOURCE_COMPONENT = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
@@ -87,6 +96,8 @@ class Link:
         url: str,
         source_system: int = DEFAULT_SOURCE_SYSTEM,
         source_component: int = DEFAULT_SOURCE_COMPONENT,
+        signing_key: bytes | None = None,
+        link_id: int = 0,
     ) -> None:
         self.url = parse_url(url)
         if not 1 <= source_system <= 255 or not 0 <= source_component <= 255:
@@ -103,9 +114,21 @@ class Link:
         except (OSError, ValueError) as e:
             raise VehicleIOError(f"cannot open {self.url}: {e}") from e
         self.mav = self.conn.mav
+        self.signing: SignatureGuard | None = None
+        if signing_key is not None:
+            try:
+                self.signing = setup_connection(self.conn, signing_key, link_id)
+            except GphtError:  # a SigningKeyError: not 32 bytes, or a bad link id
+                self.close()
+                raise
         self.source_system = source_system
         self.source_component = source_component
         self._last_heartbeat_sent = -HEARTBEAT_PERIOD_S
+
+    @property
+    def signature_stats(self) -> SignatureStats:
+        """Messages refused for their signature (all zero without signing)."""
+        return self.signing.stats if self.signing else SignatureStats()
 
     def send_heartbeat(self) -> None:
         self.mav.heartbeat_send(
@@ -175,6 +198,11 @@ class Link:
                 return msg
             others.add(msg.get_srcSystem())
         where = f"on {self.url} within {timeout:g} s"
+        refused = self.signature_stats
+        if refused.total:
+            where += (f" ({refused.total} messages refused: {refused.unsigned} unsigned, "
+                      f"{refused.bad_signature} wrongly signed, {refused.replayed} replayed; "
+                      "is the signing key the vehicle's?)")  # fmt: skip
         if others:
             heard = ", ".join(str(s) for s in sorted(others))
             raise WrongSystemIdError(
