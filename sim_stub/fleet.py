@@ -62,6 +62,10 @@ class Fleet:
                     self.sim += self.dt
                     self.steps += 1
                     n += 1
+                    # Answer what arrived meanwhile (a mission item request is one round
+                    # trip per item) instead of after the whole catch-up batch.
+                    for key, _ in sel.select(0):
+                        _deliver(key.data, time.monotonic())
                 if self.steps > 10:  # the first steps include start-up costs
                     self.max_lag = max(self.max_lag, target - self.sim - self.dt)
                 now = time.monotonic()
