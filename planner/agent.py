@@ -86,6 +86,8 @@ class AgentState:
     relocation_failures: int = 0
     peers_met: int = 0
     seen_messages: set[tuple[int, int]] = field(default_factory=set)
+    prior_grid: np.ndarray | None = None  # `average` mode: the kept fused mean (the GP prior)
+    prior_version: int = 0
 
     @property
     def mean(self) -> np.ndarray:
@@ -118,7 +120,9 @@ class StepResult:
 
 
 def _condition(state: AgentState, m: Measurement) -> bool:
-    if m.key in state.known:
+    # A non-finite reading or position (a faulty sensor, a corrupt peer message) would
+    # poison the factorisation: it is kept out of the GP whatever its source.
+    if m.key in state.known or not np.all(np.isfinite([m.x, m.y, m.value])):
         return False
     state.known[m.key] = m
     state.gp.add(np.array([m.x, m.y]), m.value)
@@ -137,8 +141,21 @@ def _apply_peer(state: AgentState, msg: PeerMessage) -> bool:
             _condition(state, m)
     elif cfg.sharing == "average" and msg.mean is not None and msg.var is not None:
         fused_mean, _ = average(state.mean, state.var, msg.mean, msg.var)
-        state.gp.set_prior_mean(grid_interpolator(fused_mean, cfg.grid_shape, cfg.extent))
+        set_prior(state, fused_mean)
     return True
+
+
+def set_prior(state: AgentState, grid: np.ndarray) -> None:
+    """Make `grid` (values on the test grid) the GP's prior mean, bilinear between cells."""
+    cfg = state.config
+    state.prior_grid = np.asarray(grid, dtype=float).copy()
+    state.prior_version += 1
+    state.gp.set_prior_mean(grid_interpolator(state.prior_grid, cfg.grid_shape, cfg.extent))
+
+
+def condition(state: AgentState, m: Measurement) -> bool:
+    """Condition the GP on `m` unless it already has it (by origin and seq)."""
+    return _condition(state, m)
 
 
 def outbox(state: AgentState) -> PeerMessage:

@@ -31,10 +31,27 @@ from planner.scenario import Scenario, field_of, homes, initial_plans
 from planner.sharing import Measurement, PeerMessage
 from planner.store import Store
 from vehicle_io.client import Vehicle
+from vehicle_io.errors import MissionRejectedError
 from vehicle_io.geodesy import GeoFrame
 from vehicle_io.items import waypoint_seq
 from vehicle_io.missionfiles import write_plan
-from vehicle_io.telemetry import Position, Reached
+from vehicle_io.telemetry import DEFAULT_RATES_HZ, Position, Reached, Rebooted
+
+UPLOAD_ATTEMPTS = 5
+LINK_TIMEOUT_S = 3.0  # no HEARTBEAT for this long: the link is down (MAVSDK uses 3 s)
+AHEAD_GRACE_S = 1.0  # how long the vehicle must be seen past our next point to act
+
+
+def bounded(plan: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Plan points forced into the box [lo, hi], whatever computed them (the GP, a peer,
+    a bug): infinities go to the nearest edge, NaN to the centre, the rest is clipped.
+    Points are never dropped, since waypoint k must stay measurement k."""
+    pts = np.array(plan, dtype=float).reshape(-1, 2)
+    centre = (lo + hi) / 2.0
+    for axis in (0, 1):
+        pts[:, axis] = np.nan_to_num(pts[:, axis], nan=centre[axis], posinf=hi[axis],
+                                     neginf=lo[axis])
+    return np.clip(pts, lo, hi)
 
 
 @dataclass(frozen=True)
@@ -76,6 +93,9 @@ class Planner:
     uploads: list[Upload] = field(default_factory=list)
     inbox: list[PeerMessage] = field(default_factory=list)
     latencies_ms: list[float] = field(default_factory=list)
+    link_down: float | None = None  # since when no heartbeat came (monotonic)
+    ahead_since: float | None = None  # since when the vehicle is past our next point
+    rebooted: bool = False
 
     def __post_init__(self) -> None:
         s, o = self.scenario, self.options
@@ -110,38 +130,72 @@ class Planner:
         return len(self.state.plan) == 0
 
     def mission_points(self, plan: np.ndarray) -> list[tuple[float, float, float]]:
-        """The plan as (lat, lon, rel_alt), clamped into the domain and under the altitude
-        limit whatever computed it (the GP, a peer), so no waypoint leaves the area."""
-        lo, hi = self.config.lo, self.config.hi
-        pts = np.clip(np.asarray(plan, dtype=float).reshape(-1, 2), lo, hi)
+        """The plan as (lat, lon, rel_alt) inside the operating area (see `bounded`)."""
+        pts = bounded(plan, self.config.lo, self.config.hi)
         alt = min(self.altitude, self.scenario.world["max_altitude_m"])
         return self.frame.waypoints(pts, alt)
 
     # --- the mission ---------------------------------------------------------------------
     def upload(self, reason: str, since: float | None = None) -> None:
-        """Upload the remaining plan and make its first waypoint current."""
+        """Upload the remaining plan and make its first waypoint current.
+
+        Only MISSION_ACK(ACCEPTED) counts. A transfer that times out leaves the outcome in
+        doubt (the vehicle may hold the mission and its ACK got lost), so the planner
+        downloads the mission and compares; if that fails too it uploads again, up to
+        UPLOAD_ATTEMPTS times. An error ACK (the vehicle refuses the mission) is final."""
         v = self.vehicle
         assert v is not None
         items = v.waypoint_mission(self.mission_points(self.state.plan),
                                    self.scenario.vehicle["acceptance_m"])
         version = self.store.latest_plan()[0]
-        try:
-            v.upload_mission(items)
-        except GphtError as exc:
-            self.store.add_upload(version, self.state.step, len(items), self.state.step,
-                                  f"failed: {exc}", None)
-            raise
+        record = lambda outcome, latency=None: self.store.add_upload(  # noqa: E731
+            version, self.state.step, len(items), self.state.step, outcome, latency)
+        for attempt in range(1, UPLOAD_ATTEMPTS + 1):
+            try:
+                v.upload_mission(items)
+                outcome = "accepted"
+                break
+            except MissionRejectedError as exc:
+                record(f"failed: {exc}")
+                raise
+            except GphtError as exc:
+                if self.holds(items):
+                    outcome = "verified"
+                    break
+                record(f"retry {attempt}: {exc}")
+                if attempt == UPLOAD_ATTEMPTS:
+                    raise GphtError(f"mission upload failed {attempt} times: {exc}") from None
         accepted = time.monotonic()
         latency = None if since is None else (accepted - since) * 1e3
         self.uploads.append(Upload(accepted, self.state.step, self.state.plan.copy()))
-        self.store.add_upload(version, self.state.step, len(items), self.state.step,
-                              "accepted", latency)
+        record(outcome, latency)
         if latency is not None:
             self.latencies_ms.append(latency)
-        v.set_current(waypoint_seq(v.autopilot, 0))
+        self.set_current_first()
         self.event("upload", f"{reason}: {len(self.state.plan)} waypoints from measurement "
-                             f"{self.state.step}" + ("" if latency is None
-                                                     else f", {latency:.1f} ms"))
+                             f"{self.state.step}, {outcome}" + (
+                                 "" if latency is None else f", {latency:.1f} ms"))
+
+    def holds(self, items: list) -> bool:
+        """Whether the vehicle's mission is `items` (ArduPilot reports its own home as
+        item 0, so that one is not compared)."""
+        assert self.vehicle is not None
+        try:
+            got = self.vehicle.download_mission()
+        except GphtError:
+            return False
+        skip = 1 if self.vehicle.autopilot.home_is_item0 else 0
+        return len(got) == len(items) and got[skip:] == list(items[skip:])
+
+    def set_current_first(self) -> None:
+        """Make the first waypoint current; on a lossy link the command may be lost, and
+        then `watch_progress` notices the vehicle heading elsewhere and uploads again."""
+        v = self.vehicle
+        assert v is not None
+        try:
+            v.set_current(waypoint_seq(v.autopilot, 0))
+        except GphtError as exc:
+            self.event("set-current", f"not confirmed: {exc}")
 
     def waypoint_of(self, ev: Reached) -> tuple[int, np.ndarray] | None:
         """The measurement number a reached event stands for and its planned point, or
@@ -179,6 +233,18 @@ class Planner:
             return math.nan
         return r.value
 
+    def plausible(self, value: float) -> bool:
+        """A finite reading, and not far outside the field's stated bounds (more than one
+        bounds' width beyond them): a sensor fault, not the field."""
+        if not math.isfinite(value):
+            return False
+        bounds = self.scenario.field["bounds"]
+        if bounds is None:
+            return True
+        lo, hi = bounds
+        span = hi - lo
+        return lo - span <= value <= hi + span
+
     def on_reached(self, ev: Reached) -> None:
         found = self.waypoint_of(ev)
         if found is None or found[0] < self.state.step:
@@ -189,7 +255,7 @@ class Planner:
                               f"{self.state.step}; measuring here")
         x, y, pos = self.where(ev, planned)
         value = self.reading(ev, x, y)
-        if not math.isfinite(value):
+        if not self.plausible(value):
             self.event("bad-reading", f"reading {value} at measurement {self.state.step} "
                                       "kept out of the GP")
             value = math.nan
@@ -251,7 +317,9 @@ class Planner:
             if self.vehicle is not None:
                 self.vehicle.close()
 
-    def fly(self) -> None:
+    def start_flying(self, reason: str) -> None:
+        """Get the vehicle airborne and flying the remaining plan: after start-up, after
+        a restart of this planner, or after the vehicle rebooted."""
         v = self.vehicle
         assert v is not None
         if not v.telemetry.in_air:
@@ -259,14 +327,71 @@ class Planner:
                 self.store.set_meta(mission_start_s=v.telemetry.time_boot_ms / 1000.0)
             v.takeoff(self.altitude)
             self.event("takeoff", f"at {self.altitude:g} m")
-        self.upload("initial" if self.state.step == 0 else "resume")
+        self.upload(reason)
         v.start_mission()
+
+    def fly(self) -> None:
+        v = self.vehicle
+        assert v is not None
+        self.start_flying("initial" if self.state.step == 0 else "resume")
         while not self.done:
             for ev in v.poll(0.05):
                 if isinstance(ev, Reached):
                     self.on_reached(ev)
+                elif isinstance(ev, Rebooted):
+                    self.event("reboot", f"vehicle clock went back to {ev.time_boot_ms} ms")
+                    self.rebooted = True
             if self.peer_link is not None:
                 self.inbox.extend(self.peer_link.receive())
+            self.watch_link()
+            if self.rebooted and not self.link_down:
+                self.rebooted = False
+                self.start_flying("after reboot")
+            self.watch_progress()
+
+    def watch_link(self) -> None:
+        """Notice a silent link, and when it is back ask for the telemetry streams again
+        (a vehicle that rebooted or a link that was re-established has forgotten them)."""
+        v = self.vehicle
+        assert v is not None
+        age = v.telemetry.heartbeat_age()
+        if not self.link_down and age > LINK_TIMEOUT_S:
+            self.link_down = time.monotonic() - age
+            self.event("link", f"no heartbeat for {age:.1f} s")
+        elif self.link_down and age < LINK_TIMEOUT_S:
+            self.event("link", f"back after {time.monotonic() - self.link_down:.1f} s")
+            self.link_down = None
+            try:
+                v.request_rates(DEFAULT_RATES_HZ)
+            except GphtError as exc:
+                self.event("link", f"stream request failed: {exc}")
+
+    def watch_progress(self) -> None:
+        """Catch what the planner missed: if MISSION_CURRENT keeps showing the vehicle
+        past the next point to measure (its reached events and readings were lost in a
+        link outage, or it flew on while this planner was down), send it back to the
+        first unmeasured point. Readings cannot be recovered after the fact, and a
+        point is measured once: measurement numbers are keyed in the store."""
+        v, t = self.vehicle, self.vehicle.telemetry
+        if not self.uploads or t.mission_seq is None or self.link_down:
+            return
+        last = self.uploads[-1]
+        if t.mission_current_received is None or t.mission_current_received < last.accepted:
+            return
+        expected = waypoint_seq(v.autopilot, 0) + (self.state.step - last.first_index)
+        complete = t.mission_state == 5  # MISSION_STATE_COMPLETE
+        if t.mission_seq > expected or complete:
+            now = time.monotonic()
+            if self.ahead_since is None:
+                self.ahead_since = now
+            elif now - self.ahead_since > AHEAD_GRACE_S:
+                self.ahead_since = None
+                self.event("gap", f"vehicle at item {t.mission_seq}"
+                                  f"{' (complete)' if complete else ''} while measurement "
+                                  f"{self.state.step} is next; flying back to it")
+                self.upload("catch up")
+        else:
+            self.ahead_since = None
 
     def finish(self) -> None:
         """Plan done: come home, land, and write the executed mission."""

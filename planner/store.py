@@ -4,8 +4,9 @@ Everything the planner learns or decides is written here *before* it acts on it,
 own transaction, so a planner killed at any moment leaves a consistent file it can
 resume from:
 
-* `measurements`: every measurement the agent's GP conditioned on, own and received
-  from peers, in conditioning order (`ord`), with the agent step it arrived in;
+* `measurements`: every measurement the agent took or was given by a peer, in
+  conditioning order (`ord`), with the agent step it arrived in; a rejected reading
+  (NaN, infinite, out of bounds) is kept with a NULL value and never conditioned on;
 * `priors`: in sharing mode `average`, each change of the GP prior mean (a grid);
 * `plans`: each version of the remaining plan (domain points) and why it changed;
 * `uploads`: each mission upload, with its outcome and decision latency;
@@ -16,6 +17,7 @@ resume from:
 from __future__ import annotations
 
 import json
+import math
 import sqlite3
 import time
 from dataclasses import dataclass
@@ -29,7 +31,7 @@ SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS measurements (
     ord INTEGER PRIMARY KEY, origin INTEGER NOT NULL, seq INTEGER NOT NULL,
-    x REAL NOT NULL, y REAL NOT NULL, value REAL NOT NULL, step INTEGER NOT NULL,
+    x REAL NOT NULL, y REAL NOT NULL, value REAL, step INTEGER NOT NULL,
     lat REAL, lon REAL, sim_time_s REAL, wall REAL NOT NULL, UNIQUE (origin, seq));
 CREATE TABLE IF NOT EXISTS priors (
     ord INTEGER PRIMARY KEY, after_measurements INTEGER NOT NULL, step INTEGER NOT NULL,
@@ -81,8 +83,8 @@ class Store:
                 self.db.execute(
                     "INSERT INTO measurements (origin, seq, x, y, value, step, lat, lon,"
                     " sim_time_s, wall) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                    (m.origin, m.seq, m.x, m.y, m.value, step, lat, lon, sim_time_s,
-                     time.time()))
+                    (m.origin, m.seq, m.x, m.y, m.value if math.isfinite(m.value) else None,
+                     step, lat, lon, sim_time_s, time.time()))
         except sqlite3.IntegrityError:
             return False
         return True
@@ -121,7 +123,8 @@ class Store:
     def measurements(self) -> list[StoredMeasurement]:
         rows = self.db.execute(
             "SELECT origin, seq, x, y, value, step, sim_time_s FROM measurements ORDER BY ord")
-        return [StoredMeasurement(Measurement(o, s, x, y, v), st, t)
+        # NULL is a reading that was rejected (NaN, infinite, out of bounds).
+        return [StoredMeasurement(Measurement(o, s, x, y, math.nan if v is None else v), st, t)
                 for o, s, x, y, v, st, t in rows]
 
     def priors(self) -> list[tuple[int, int, np.ndarray]]:
