@@ -8,7 +8,9 @@ recomputed estimate against the logged one at every step, and rebuilds the `RunR
 from which `gpht run` and `gpht sim` print their table and draw their figures.
 
 A step counts as whole when both its `/agents/I/gp` row and its estimate are in the
-file, and every earlier step is too; an agent replays up to its last whole step.
+file, and every earlier step is too; an agent replays up to its last whole step. A
+restarted planner writes a new segment (`agent-I.rK.rrd`) whose first row restates the
+GP (`rebase`); replay restarts the agent's GP there, and a later segment's rows win.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import numpy as np
 from planner import metrics
 from planner.gp import IncrementalGP
 from planner.record import AgentRecord, RunRecord
-from planner.rerun_log import RUN_FILE, STEP_ARCHETYPE, from_image
+from planner.rerun_log import RUN_FILE, STEP_ARCHETYPE, from_image, recording_files
 from planner.sharing import grid_interpolator
 
 TOLERANCE = 1e-9
@@ -95,7 +97,7 @@ def run_files(paths: list[Path]) -> list[Path]:
     for p in map(Path, paths):
         if p.is_dir():
             merged = p / RUN_FILE
-            files = [merged] if merged.exists() else sorted(p.glob("*.rrd"))
+            files = [merged] if merged.exists() else recording_files(p)
             if not files:
                 raise ReplayError(f"{p}: no .rrd files in this folder")
             out.extend(files)
@@ -221,15 +223,14 @@ def load(paths: list[Path]) -> RunLog:
                 cols = {n.split(":", 1)[1]: b.column(n) for n in b.schema.names
                         if n.startswith(STEP_ARCHETYPE + ":")}
                 for r, k in enumerate(steps):
-                    if k in a.rows:
-                        continue  # the same step from two files (run.rrd and a part)
+                    # A step in two files: a restarted planner's later segment redid it.
                     a.rows[k] = {n: _array(c[r]) for n, c in cols.items()}
             elif leaf == "estimate" and "DepthImage:buffer" in b.schema.names:
                 steps = b.column("step").to_pylist()
                 buf, fmt = b.column("DepthImage:buffer"), b.column("DepthImage:format")
                 for r, k in enumerate(steps):
                     if buf[r].is_valid:
-                        a.estimates.setdefault(k, (buf[r], fmt[r]))
+                        a.estimates[k] = (buf[r], fmt[r])
     agents = {i: a for i, a in sorted(agents.items()) if a.config}
     if not agents:
         raise ReplayError("no agent recordings in " + ", ".join(map(str, files)))
@@ -273,17 +274,20 @@ def _replay_agent(a: AgentLog, upto: int, truth: np.ndarray, threshold: float,
     # The planner's default capacity, so that the factor grows at the same sizes: the
     # BLAS calls then see the same memory layout and give the same bits.
     gp = IncrementalGP(test_points(grid_shape, extent), c["alpha"], c["beta"], c["noise"])
-    rmse, l2, own_xy, own_v = [], [], [], []
+    rmse, l2 = [], []
+    own: dict[int, tuple[float, float, float]] = {}  # seq -> (x, y, value)
     mismatch = None
     checked = 0
     row: dict[str, np.ndarray] = {}
     for k in range(upto + 1):
         row = a.rows[k]
-        for o, x, y, v in zip(row["origin"], row["x"], row["y"], row["value"], strict=True):
+        if row.get("rebase") is not None:  # a resumed planner restated its whole GP
+            gp = IncrementalGP(gp.test_points, c["alpha"], c["beta"], c["noise"])
+        for o, q, x, y, v in zip(row["origin"], row["seq"], row["x"], row["y"], row["value"],
+                                 strict=True):
             gp.add(np.array([x, y]), v)
             if int(o) == a.agent:
-                own_xy.append((x, y))
-                own_v.append(v)
+                own[int(q)] = (x, y, v)
         if row.get("prior_mean") is not None:
             gp.set_prior_mean(grid_interpolator(row["prior_mean"], grid_shape, extent))
         diff = float(np.max(np.abs(gp.mean - a.estimate(k))))
@@ -294,7 +298,8 @@ def _replay_agent(a: AgentLog, upto: int, truth: np.ndarray, threshold: float,
         rmse.append(metrics.rmse(truth, gp.mean))
         l2.append(metrics.l2_error(truth, gp.mean))
     circles = row.get("circles")
-    executed = np.array(own_xy, dtype=float).reshape(-1, 2)
+    mine = np.array([own[q] for q in sorted(own)], dtype=float).reshape(-1, 3)
+    executed = mine[:, :2]
     extra: dict[str, float] = {
         "peers_met": int(row["peers_met"][0]) if "peers_met" in row else 0,
         "relocation_failures": int(row["relocation_failures"][0])
@@ -311,7 +316,7 @@ def _replay_agent(a: AgentLog, upto: int, truth: np.ndarray, threshold: float,
     rec = AgentRecord(
         agent=a.agent,
         initial_plan=a.initial_plan if a.initial_plan is not None else executed,
-        executed=executed, values=np.array(own_v, dtype=float), rmse=np.array(rmse),
+        executed=executed, values=mine[:, 2].copy(), rmse=np.array(rmse),
         l2=np.array(l2), mean=gp.mean.copy(), var=gp.var.copy(),
         circles=(circles if circles is not None else np.zeros(0)).reshape(-1, 3),
         relocations=int(row["relocations"][0]) if "relocations" in row else 0,

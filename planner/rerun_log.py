@@ -59,8 +59,33 @@ COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 10
 Extent = tuple[float, float, float, float]
 
 
-def agent_file(folder: Path, agent: int) -> Path:
-    return Path(folder) / f"agent-{agent}.rrd"
+def agent_file(folder: Path, agent: int, segment: int = 0) -> Path:
+    """`agent-I.rrd`, or `agent-I.rK.rrd` for the K-th resumed segment."""
+    return Path(folder) / (f"agent-{agent}.rrd" if segment == 0 else
+                           f"agent-{agent}.r{segment}.rrd")
+
+
+def free_agent_file(folder: Path, agent: int) -> Path:
+    """The first agent file of `folder` that does not exist yet: a restarted planner
+    writes a new segment rather than overwrite what its predecessor recorded."""
+    k = 0
+    while agent_file(folder, agent, k).exists():
+        k += 1
+    return agent_file(folder, agent, k)
+
+
+def recording_files(folder: Path) -> list[Path]:
+    """A run folder's per-process files in replay order: world, then each agent's
+    segments oldest first (a later segment's rows win for a step in both)."""
+    def key(p: Path) -> tuple[int, int]:
+        stem = p.name.removeprefix("agent-").removesuffix(".rrd")
+        agent, _, seg = stem.partition(".r")
+        return (int(agent), int(seg or 0)) if agent.isdigit() and (seg or "0").isdigit() \
+            else (1 << 30, 0)
+
+    folder = Path(folder)
+    world = [folder / WORLD_FILE] if (folder / WORLD_FILE).exists() else []
+    return world + sorted(folder.glob("agent-*.rrd"), key=key)
 
 
 def color(agent: int) -> tuple[int, int, int]:
@@ -287,7 +312,8 @@ class AgentLogger(_Logger):
              value_range: tuple[float, float] | None = None) -> AgentLogger:
         """Start recording agent `config.agent` of run `run_id`.
 
-        `path`: a run folder (the file is `agent-I.rrd` in it) or a .rrd path.
+        `path`: a run folder, or a .rrd path. In a folder the file is `agent-I.rrd`, or,
+            if that exists (a restarted planner), the next free `agent-I.rK.rrd`.
         `connect`: a viewer URL (`rerun+http://HOST:PORT/proxy`) to send to as well.
         `enabled=False`: a logger whose calls do nothing (and rerun is never imported).
         `strict`: malformed log calls raise instead of warning (tests); this turns on
@@ -299,7 +325,7 @@ class AgentLogger(_Logger):
             return cls(None, None, strict, value_range)
         path = Path(path)
         if path.suffix != ".rrd":
-            path = agent_file(path, config.agent)
+            path = free_agent_file(path, config.agent)
         rec = _open_stream(path, run_id, agents or [config.agent], connect, strict)
         return cls(rec, config, strict, value_range)
 
@@ -350,10 +376,16 @@ class AgentLogger(_Logger):
 
         c = self.config
         root = self._root
-        self._step = result.step
         self._time(result.step, sim_time)
 
-        new = list(itertools.islice(state.known.values(), self._n_known, None))
+        # The first step this logger sees is not step 0 for a resumed planner: that row
+        # then restates the GP from scratch (every measurement, the current prior), and
+        # replay restarts its GP there. Equal to the live one to rounding: a prior change
+        # recomputes the residuals of all measurements anyway.
+        rebase = self._step is None and result.step > 0
+        start = 0 if rebase else self._n_known
+        self._step = result.step
+        new = list(itertools.islice(state.known.values(), start, None))
         self._n_known = len(state.known)
         gp = state.gp
         row: dict[str, Any] = {
@@ -369,6 +401,9 @@ class AgentLogger(_Logger):
             "peers_met": np.array([state.peers_met], np.int64),
         }
         prior = self._prior_change(state)
+        if rebase:
+            row["rebase"] = np.array([1], np.int64)
+            prior = self._current_prior(state)
         if prior is not None:
             row["prior_mean"] = prior
         self._log(f"{root}/gp", rr.DynamicArchetype(STEP_ARCHETYPE, components=row))
@@ -431,6 +466,14 @@ class AgentLogger(_Logger):
             return None
         self._prior_obj = state.gp._prior
         return np.asarray(state.gp._prior_test, np.float64)
+
+    @staticmethod
+    def _current_prior(state: AgentState) -> np.ndarray | None:
+        if getattr(state, "prior_version", 0):
+            return np.asarray(state.prior_grid, np.float64)
+        if getattr(state, "prior_version", None) is None and state.gp._prior is not None:
+            return np.asarray(state.gp._prior_test, np.float64)
+        return None
 
     def log_metrics(self, metrics: dict[str, float], step: int | None = None,
                     sim_time: float | None = None) -> None:
@@ -511,6 +554,10 @@ class FleetRecorder:
         cfg = states[0].config
         lo, hi = float(np.min(truth)), float(np.max(truth))
         self.folder = Path(target.folder)
+        # A new simulated run replaces the folder's recordings (else its agents' files
+        # would be taken for resumed segments of the old run).
+        for old in [self.folder / RUN_FILE, *recording_files(self.folder)]:
+            old.unlink(missing_ok=True)
         self.world = WorldLogger.open(self.folder, target.run_id, agents=ids,
                                       connect=target.connect, strict=target.strict)
         self.world.log_config(name=name, method=method, seed=seed, threshold=cfg.threshold,
@@ -592,7 +639,7 @@ def finish_recording(target: RerunTarget, spec: str) -> Path:
     import shutil
 
     folder = Path(target.folder)
-    files = [folder / WORLD_FILE, *sorted(folder.glob("agent-*.rrd"))]
+    files = recording_files(folder)
     path = Path(spec)
     if path.suffix == ".rrd":
         merge_recordings(files, path, target.run_id)

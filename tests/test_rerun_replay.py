@@ -362,3 +362,32 @@ def test_rerun_connect_to_no_viewer_is_a_one_line_error(tmp_path, small_config, 
                           "--rerun-connect", url)
     assert status == 1 and "no viewer at" in err
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "run").exists()
+
+
+def test_a_restarted_planner_writes_a_segment_that_replays_on(tmp_path):
+    from planner import metrics
+    from planner.agent import AgentConfig, new_agent, step
+    from planner.scenario import field_of, homes, initial_plans
+
+    s = scenario("none", agents=1)
+    g = field_of(s)
+    truth = g(s.test_points())
+    a = new_agent(AgentConfig.from_scenario(s, 1), initial_plans(s)[0], homes(s)[0])
+    rmse = []
+    for first, last in ((0, 8), (8, STEPS)):  # the second logger is the restarted process
+        with AgentLogger.open(tmp_path, "resumed", a.config, strict=True) as log:
+            if first == 0:
+                log.log_start(a)
+            for _ in range(first, last):
+                p = a.plan[0]
+                log.log_step(a, step(a, p, float(g(p))))
+                rmse.append(metrics.rmse(truth, a.mean))
+    assert agent_file(tmp_path, 1).exists() and agent_file(tmp_path, 1, 1).exists()
+    from planner.rerun_log import WorldLogger
+
+    with WorldLogger.open(tmp_path, "resumed", agents=[1], strict=True) as w:
+        w.log_truth(truth, (24, 24))
+    r = replay.replay(replay.load([tmp_path]))
+    assert r.mismatches == [] and r.last_whole[1] == STEPS - 1
+    np.testing.assert_allclose(r.record.agents[0].rmse, rmse, rtol=0, atol=1e-12)
+    assert len(r.record.agents[0].executed) == STEPS
