@@ -24,6 +24,9 @@ pixel space, so one Spatial2DView lines everything up):
     /metrics/I/NAME              Scalars (rmse, inside_count, uploads, latency, ...)
     /events/I, /events/world     TextLog (uploads, relocations, peers met, errors)
 
+A restarted planner never overwrites its predecessor's file: it writes the next
+segment `agent-I.rK.rrd`, whose first row restates the whole GP (`rebase`).
+
 The `/agents/I/gp` row of step k holds, in float64, the measurements the GP conditioned
 on during that step in their order (own first, then peers' in `data` mode: the GP is
 order dependent), the prior-mean grid if the step changed it (`average` mode), the
@@ -613,6 +616,21 @@ def add_rerun_flags(p) -> None:
                         "run.rrd) or a .rrd file; 'off' (default) records nothing")
     p.add_argument("--rerun-connect", metavar="URL",
                    help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+
+
+def logger_from_args(args, run_id: str, config: AgentConfig, *, agents: list[int] | None = None,
+                     value_range: tuple[float, float] | None = None) -> AgentLogger:
+    """The `gpht plan` process's logger from `--rerun off|PATH` and `--rerun-connect`: a
+    disabled one for `off`; else PATH is the run folder (`gpht run` passes runs/ID) or
+    this process's own .rrd file."""
+    if str(args.rerun).lower() == "off":
+        if getattr(args, "rerun_connect", None):
+            from planner.errors import GphtError
+
+            raise GphtError("--rerun-connect needs --rerun PATH (the files are always written)")
+        return AgentLogger.open(Path("."), run_id, config, enabled=False)
+    return AgentLogger.open(Path(args.rerun), run_id, config, connect=args.rerun_connect,
+                            agents=agents, value_range=value_range)
 
 
 def sim_target(args, s, method: str) -> RerunTarget | None:
