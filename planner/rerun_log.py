@@ -198,6 +198,7 @@ class _Logger:
         self._events = events_path
         self._strict = strict
         self._flush_failed = False
+        self._grid_shape: tuple[int, int] | None = None
 
     @property
     def enabled(self) -> bool:
@@ -222,13 +223,18 @@ class _Logger:
             self._time(step, sim_time or 0.0)
         self._log(self._events, rr.TextLog(f"{kind}: {text}", level=level))
 
-    def log_truth(self, truth: np.ndarray, grid_shape: tuple[int, int],
+    def log_truth(self, truth: np.ndarray, grid_shape: tuple[int, int] | None = None,
                   value_range: tuple[float, float] | None = None) -> None:
         """The true field over the test grid, once and static, under /world/truth. Only a
-        driver that knows the truth calls this (the simulator, `gpht run`)."""
+        driver that knows the truth calls this (the simulator, `gpht run`). The grid
+        shape defaults to the agent's (or the one given to `WorldLogger.log_config`)."""
         if self._rec is None:
             return
         import rerun as rr
+
+        grid_shape = grid_shape or self._grid_shape
+        if grid_shape is None:
+            raise ValueError("log_truth: grid_shape is needed before log_config")
 
         lo, hi = value_range or (float(np.min(truth)), float(np.max(truth)))
         self._log("/world/truth", rr.DepthImage(to_image(np.asarray(truth, float), grid_shape),
@@ -283,6 +289,7 @@ class WorldLogger(_Logger):
             return
         import rerun as rr
 
+        self._grid_shape = tuple(grid_shape)
         self._log("/world/config", rr.DynamicArchetype("GphtWorld", components={
             "name": name, "method": method, "seed": np.array([seed], np.int64),
             "threshold": np.array([threshold], np.float64),
@@ -305,6 +312,8 @@ class AgentLogger(_Logger):
         self._prior_obj: Any = None  # ... or, for agents without it, the GP's prior object
         self._series: set[str] = set()
         self._step: int | None = None
+        if config is not None:
+            self._grid_shape = config.grid_shape
         if rec is not None:
             self._root = f"/agents/{config.agent}"
             self._log_config()
