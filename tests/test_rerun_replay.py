@@ -323,8 +323,13 @@ def test_rerun_connect_tees_to_a_viewer_and_the_stream_replays(tmp_path):
     import socket
     import time
 
-    exe = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
-    if exe is None:
+    try:  # the viewer binary itself: killing the `rerun` wrapper script would orphan it
+        import rerun_cli
+
+        exe = str(Path(rerun_cli.__file__).parent / "rerun")
+    except ImportError:
+        exe = shutil.which("rerun")
+    if exe is None or not Path(exe).exists():
         pytest.skip("no rerun executable")
     port = _free_port()
     received = tmp_path / "viewer.rrd"
