@@ -3,8 +3,10 @@
 `AgentState` is everything an agent knows; `step(state, point, value, inbox)` takes one
 measurement (and whatever peers sent since the last step), and runs the rest of the
 loop body: GP update, high-intensity map (eq. 8), circles (eq. 9), relocation of the
-remaining plan (III-C), sharing (III-D). The offline simulator (`planner.simulate`)
-and the MAVLink planner process call this same function.
+remaining plan (III-C), sharing (III-D). Method `safe` replaces the relocation by
+`planner.safe.replan` (unsafe set by the GP's upper bound, nearest-safe moves, a short
+visiting order and a routed next leg in `state.route`; see that module). The offline
+simulator (`planner.simulate`) and the MAVLink planner process call this same function.
 
 The step does no I/O, reads no clock and draws randomness only from the scenario seed,
 agent and step, so the same state and inputs always give the same result. It updates
@@ -18,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner import hotspots
+from planner import hotspots, safe
 from planner.gp import IncrementalGP
 from planner.relocation import relocate
 from planner.scenario import Scenario
@@ -30,7 +32,7 @@ class AgentConfig:
     """The scenario values one agent needs, with the paper's names."""
 
     agent: int
-    method: str  # gp (no avoidance) | gpht (the paper's method)
+    method: str  # gp (no avoidance) | gpht (the paper's method) | safe (planner.safe)
     seed: int
     test_points: np.ndarray
     grid_shape: tuple[int, int]
@@ -45,6 +47,7 @@ class AgentConfig:
     max_tries: int
     sharing: str
     R_c: float
+    kappa: float = 2.0  # `safe`: the unsafe set is mu + kappa sigma > threshold
 
     @classmethod
     def from_scenario(cls, s: Scenario, agent: int, method: str | None = None) -> AgentConfig:
@@ -57,6 +60,7 @@ class AgentConfig:
             threshold=s.hotspots["threshold"], r_min=s.hotspots["r_min"],
             r_max=s.hotspots["r_max"], sensitivity=s.hotspots["sensitivity"],
             max_tries=s.hotspots["max_tries"], sharing=s.sharing["mode"], R_c=s.sharing["R_c"],
+            kappa=s.hotspots["kappa"],
         )
 
     @property
@@ -86,6 +90,15 @@ class AgentState:
     relocation_failures: int = 0
     peers_met: int = 0
     seen_messages: set[tuple[int, int]] = field(default_factory=set)
+    # `safe` only: via-points of the leg to plan[0] (not measurement points), the unsafe
+    # set U on the test grid, and how many steps reordered the plan or routed a leg.
+    route: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    unsafe: np.ndarray | None = None
+    order_changes: int = 0
+    detours: int = 0
+    intent: np.ndarray | None = None  # where each plan point was meant to be, before moves
+    deferred: int = 0  # the last `deferred` points of the plan were put off
+    deferred_once: set[tuple[float, float]] = field(default_factory=set)
     prior_grid: np.ndarray | None = None  # `average` mode: the kept fused mean (the GP prior)
     prior_version: int = 0
 
@@ -102,8 +115,11 @@ class AgentState:
 
 def new_agent(config: AgentConfig, plan: np.ndarray, home: np.ndarray) -> AgentState:
     gp = IncrementalGP(config.test_points, config.alpha, config.beta, config.noise)
-    return AgentState(config=config, gp=gp, plan=np.array(plan, dtype=float),
-                      position=np.array(home, dtype=float))
+    state = AgentState(config=config, gp=gp, plan=np.array(plan, dtype=float),
+                       position=np.array(home, dtype=float))
+    if config.method == "safe":
+        safe.prepare(state)
+    return state
 
 
 @dataclass(frozen=True)
@@ -117,6 +133,8 @@ class StepResult:
     failed: int
     peers: tuple[int, ...]
     outbox: PeerMessage
+    reordered: bool = False  # `safe`: the visiting order of the plan changed
+    route: int = 0  # `safe`: via-points in state.route before plan[0]
 
 
 def _condition(state: AgentState, m: Measurement) -> bool:
@@ -196,6 +214,8 @@ def step(
     state.executed.append((m.x, m.y))
     state.position = point
     state.plan = state.plan[1:]
+    if state.intent is not None:
+        state.intent = state.intent[1:]
     _condition(state, m)
 
     peers = tuple(sorted({msg.sender for msg in inbox if _apply_peer(state, msg)}))
@@ -203,7 +223,11 @@ def step(
     update_map(state)
 
     moved = failed = 0
-    if cfg.method == "gpht" and len(state.circles):
+    reordered, route = False, 0
+    if cfg.method == "safe":
+        r = safe.replan(state)
+        moved, failed, reordered, route = r.moved, r.failed, r.reordered, r.route
+    elif cfg.method == "gpht" and len(state.circles):
         rng = np.random.default_rng([cfg.seed, cfg.agent, state.step, 3])
         r = relocate(state.plan, state.circles, cfg.lo, cfg.hi, rng, cfg.max_tries)
         moved, failed = int(r.moved.sum()), r.failed
@@ -211,4 +235,6 @@ def step(
     state.relocations += moved
     state.relocation_failures += failed
     state.step += 1
-    return StepResult(state.step - 1, m, moved > 0, moved, failed, peers, outbox(state))
+    changed = moved > 0 or reordered or route > 0
+    return StepResult(state.step - 1, m, changed, moved, failed, peers, outbox(state),
+                      reordered, route)

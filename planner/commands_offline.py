@@ -2,7 +2,9 @@
 
 `sim` runs one seed with one method and prints a table per agent. `compare` runs
 several methods from the same initial plans over N seeds (in parallel processes),
-writes DIR/summary.json with the means over seeds, and draws the paper's figures.
+writes DIR/summary.json with the means over seeds, and draws the paper's figures and
+the flown paths (fig9). Given `--config` several times, it runs each scenario in turn,
+prints one table per scenario and writes each into DIR/<scenario name>/.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from planner.scenario import METHODS, load
 from planner.simulate import simulate
 
 SUMMARY_KEYS = ("rmse", "l2_error", "inside_count", "inside_intensity")
+PATH_KEYS = ("path_exposure", "time_above_s", "distance")  # planner.exposure, team totals
 
 
 def add_parser(sub) -> None:
@@ -37,7 +40,8 @@ def add_parser(sub) -> None:
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("compare", help="methods side by side over many seeds, with figures")
-    p.add_argument("--config", required=True, help="scenario TOML file")
+    p.add_argument("--config", required=True, action="append",
+                   help="scenario TOML file; repeat to compare on several scenarios")
     p.add_argument("--seeds", type=int, default=20, help="number of seeds (from the scenario's)")
     p.add_argument("--methods", default="gp,gpht", help="comma-separated methods to compare")
     p.add_argument("--out", type=Path, default=Path("runs/compare"), help="output folder")
@@ -104,7 +108,18 @@ def summarise(by_method: dict[str, list[RunRecord]]) -> dict[str, dict[str, floa
 
 
 def cmd_compare(args) -> int:
-    s = load(args.config)
+    configs = args.config if isinstance(args.config, list) else [args.config]
+    scenarios = [load(c) for c in configs]
+    names = [s.scenario["name"] for s in scenarios]
+    if len(configs) > 1 and len(set(names)) < len(names):
+        raise GphtError(f"--config: scenario names must differ to share --out, got {names}")
+    for path, s in zip(configs, scenarios, strict=True):
+        out = args.out if len(configs) == 1 else args.out / s.scenario["name"]
+        _compare_one(args, path, s, out)
+    return 0
+
+
+def _compare_one(args, config, s, out: Path) -> None:
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     for m in methods:
         if m not in METHODS:
@@ -112,9 +127,9 @@ def cmd_compare(args) -> int:
     if args.seeds < 1:
         raise GphtError(f"--seeds: must be >= 1, got {args.seeds}")
     seed0 = s.scenario["seed"]
-    jobs = [(str(args.config), seed0 + k, m) for k in range(args.seeds) for m in methods]
+    jobs = [(str(config), seed0 + k, m) for k in range(args.seeds) for m in methods]
     by_method: dict[str, list[RunRecord]] = {m: [] for m in methods}
-    with Progress(TextColumn("compare"), BarColumn(), MofNCompleteColumn(),
+    with Progress(TextColumn(f"compare {s.scenario['name']}"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), transient=True) as bar:
         task = bar.add_task("runs", total=len(jobs))
         if args.jobs > 1:
@@ -132,28 +147,35 @@ def cmd_compare(args) -> int:
         by_method[m].append(rec)
 
     summary = summarise(by_method)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
     first = by_method["gpht"][0] if "gpht" in by_method else results[0]
-    paths = figures.run_figures(first, args.out) + figures.comparison_figures(by_method, args.out)
+    paths = (figures.run_figures(first, out) + figures.comparison_figures(by_method, out)
+             + figures.paths_figure(by_method, out))
 
     console = Console()
     table = Table(title=f"{s.scenario['name']}: means over {args.seeds} seeds")
     table.add_column("method")
-    keys = [*SUMMARY_KEYS, "relocations"]
+    keys = [*SUMMARY_KEYS, "relocations", *(k for k in PATH_KEYS if k in summary[methods[0]])]
     for k in keys:
         table.add_column(k, justify="right")
     for m in methods:
         table.add_row(m, *(f"{summary[m][k]:.4g}" for k in keys))
     console.print(table)
-    if "gp" in summary:
-        base = summary["gp"]
+    for base_name in ("gp", "gpht"):
+        if base_name not in summary:
+            continue
+        base = summary[base_name]
         for m in methods:
-            if m == "gp":
+            if m in ("gp", base_name):
                 continue
-            d_in = 100 * (summary[m]["inside_count"] / base["inside_count"] - 1) \
-                if base["inside_count"] else float("nan")
-            d_rmse = 100 * (summary[m]["rmse"] / base["rmse"] - 1)
-            console.print(f"{m} vs gp: inside_count {d_in:+.1f}%, rmse {d_rmse:+.1f}%")
-    console.print(f"wrote {args.out / 'summary.json'} and {len(paths)} figures in {args.out}")
-    return 0
+            parts = [f"{k} {_change(summary[m].get(k), base.get(k))}"
+                     for k in ("inside_count", "path_exposure", "rmse") if k in base]
+            console.print(f"{m} vs {base_name}: " + ", ".join(parts))
+    console.print(f"wrote {out / 'summary.json'} and {len(paths)} figures in {out}")
+
+
+def _change(new: float | None, old: float | None) -> str:
+    if new is None or old is None or not old:
+        return "n/a"
+    return f"{100 * (new / old - 1):+.1f}%"

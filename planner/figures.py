@@ -143,3 +143,32 @@ def _truth_at(rec: RunRecord, points: np.ndarray) -> np.ndarray:
     j = np.clip(np.rint((points[:, 0] - x0) / (x1 - x0) * (nx - 1)).astype(int), 0, nx - 1)
     i = np.clip(np.rint((points[:, 1] - y0) / (y1 - y0) * (ny - 1)).astype(int), 0, ny - 1)
     return rec.truth.reshape(rec.grid_shape)[i, j]
+
+
+def paths_figure(by_method: dict[str, list[RunRecord]], out: Path, seed_index: int = 0
+                 ) -> list[Path]:
+    """The flown paths of every agent, one panel per method, over the true hot regions
+    (g > threshold), for one seed; measurement points as dots. Needs `AgentRecord.path`."""
+    runs = {m: recs[seed_index] for m, recs in by_method.items()
+            if len(recs) > seed_index and all(a.path is not None for a in recs[seed_index].agents)}
+    if not runs:
+        return []
+    out.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(1, len(runs), figsize=(4.6 * len(runs), 4.8), squeeze=False)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, (method, rec) in zip(axes[0], runs.items(), strict=True):
+        _image(ax, np.asarray(rec.truth) > rec.threshold, rec, cmap="Reds", vmin=0, vmax=2.5)
+        for k, a in enumerate(rec.agents):
+            c = colours[k % len(colours)]
+            ax.plot(a.path[:, 0], a.path[:, 1], "-", color=c, lw=0.7, alpha=0.85)
+            ax.scatter(a.executed[:, 0], a.executed[:, 1], s=5, color=c, zorder=3)
+            ax.scatter(*a.path[0], marker="^", s=40, color=c, edgecolors="k", zorder=4)
+        team = rec.team()
+        ax.set_title(f"{method}: exposure {team.get('path_exposure', float('nan')):.0f}, "
+                     f"inside {team['inside_count']:.0f}", fontsize=10)
+        ax.set_xlim(rec.extent[0], rec.extent[1])
+        ax.set_ylim(rec.extent[2], rec.extent[3])
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+    fig.suptitle(f"Flown paths over the true regions g > {rec.threshold:g} (seed {rec.seed})")
+    return [_save(fig, out / "fig9_paths.png")]

@@ -28,6 +28,7 @@ class AgentRecord:
     circles: np.ndarray  # final circles (k, 3)
     relocations: int = 0
     extra: dict[str, float] = field(default_factory=dict)  # driver-specific figures
+    path: np.ndarray | None = None  # (k, 2) the flown trajectory from home, if known
 
     def figures(self, threshold: float) -> dict[str, float]:
         count, intensity = metrics.inside(self.values, threshold)
@@ -62,7 +63,8 @@ class RunRecord:
         for key in per[0]:
             vals = [p[key] for p in per]
             summed = key in ("inside_count", "inside_intensity", "measurements", "relocations",
-                             "uploads")
+                             "uploads", "path_exposure", "time_above_s", "distance",
+                             "order_changes", "detours")
             out[key] = float(np.sum(vals) if summed else np.mean(vals))
         return out
 

@@ -1,5 +1,7 @@
 """The offline multi-agent experiment of section V: every agent flies straight to each
-planned point and reads the true field there exactly (Assumption 4).
+planned point and reads the true field there exactly (Assumption 4). Method `safe`
+flies through the via-points of its routed leg first (`AgentState.route`); the flown
+path of every agent is kept, and its exposure (`planner.exposure`) recorded.
 
 `simulate(scenario, method)` runs Algorithm 1 for all agents in lock step and records
 per-step metrics against the truth. Agents hear the messages their neighbours published
@@ -12,11 +14,12 @@ from collections.abc import Callable
 
 import numpy as np
 
-from planner import metrics
+from planner import exposure, metrics
 from planner.agent import AgentConfig, new_agent, step
 from planner.record import AgentRecord, RunRecord
 from planner.rerun_log import RerunTarget
 from planner.scenario import Scenario, field_of, homes, initial_plans
+from vehicle_io.geodesy import GeoFrame
 
 
 def simulate(
@@ -49,11 +52,13 @@ def simulate(
             rerun, name=s.scenario["name"], method=method, seed=s.scenario["seed"],
             states=agents, truth=truth, speed_m_s=s.vehicle["speed_m_s"],
             metres_per_unit=s.world["side_m"] / (s.domain["x"][1] - s.domain["x"][0]))
+    paths: list[list[np.ndarray]] = [[a.position.copy()] for a in agents]
     inbox: list = []
     for t in range(n_trn):
         outbox = []
         for i, a in enumerate(agents):
             point = a.plan[0]
+            paths[i].extend([*a.route, point])
             value = float(g(point))
             result = step(a, point, value, inbox)
             outbox.append(result.outbox)
@@ -67,12 +72,18 @@ def simulate(
         if progress:
             progress(t + 1)
     cfg = agents[0].config
+    flown = [np.array(p) for p in paths]
+    mpu = GeoFrame.from_scenario(s).metres_per_unit
+    exp = [exposure.polyline(g, p, cfg.threshold, mpu, s.vehicle["speed_m_s"]) for p in flown]
     records = [
         AgentRecord(
             agent=a.config.agent, initial_plan=plans[i], executed=np.array(a.executed),
             values=values[i], rmse=rmse[i], l2=l2[i], mean=a.mean.copy(), var=a.var.copy(),
             circles=a.circles, relocations=a.relocations,
-            extra={"peers_met": a.peers_met, "relocation_failures": a.relocation_failures},
+            extra={"peers_met": a.peers_met, "relocation_failures": a.relocation_failures,
+                   **exp[i].as_dict(), "order_changes": a.order_changes,
+                   "detours": a.detours},
+            path=flown[i],
         )
         for i, a in enumerate(agents)
     ]

@@ -31,7 +31,7 @@ def test_compare_writes_summary_and_figures(small_config, tmp_path):
         assert {"rmse", "l2_error", "inside_count", "inside_intensity", "seeds"} <= set(m)
         assert m["seeds"] == 2 and m["rmse"] > 0
     pngs = sorted(p.name for p in out.glob("fig*.png"))
-    assert len(pngs) == 8 and pngs[0].startswith("fig1") and pngs[-1].startswith("fig8")
+    assert len(pngs) == 9 and pngs[0].startswith("fig1") and pngs[-1].startswith("fig9")
     for p in out.glob("*.png"):
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

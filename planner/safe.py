@@ -1,0 +1,175 @@
+r"""Method `safe`: uncertainty-aware and path-aware avoidance.
+
+GP-HT judges only the measurement points, and by the GP mean alone. `safe` changes
+three things, and keeps the paper's circles as a logged summary:
+
+1. The unsafe set is the upper confidence bound's level set (as in SafeOpt and
+   level-set estimation):  U_t = { x : mu_t(x) + kappa sigma_t(x) > g_thresh }, with
+   kappa = `hotspots.kappa`. Where the GP has not looked, sigma is large and so is U.
+2. A planned point in U moves to the nearest grid cell outside U (an exact Euclidean
+   distance transform), not by a random push along one axis.
+3. The leg from the vehicle to the next point is checked against U, and routed round
+   it (`planner.routing.detour`) when it crosses; the remaining points are visited in
+   a short order (nearest neighbour, then 2-opt), re-optimised whenever points move.
+
+Which points are judged by the bound
+------------------------------------
+At the start sigma = alpha everywhere, so with kappa alpha > g_thresh every unvisited
+point is in U; moving them all to the edge of the little explored patch would pile
+the whole plan onto it and lose the map. So the bound judges the next `horizon` points
+of the (short, ordered) plan: those the vehicle reaches before it learns much more.
+Points further ahead are judged by the mean (kappa = 0, the paper's eq. 8 map) and are
+judged again, by the bound, when they come within the horizon. The ordering makes
+this work: the next point of a short tour is close to where the vehicle has just
+measured, so the bound there is informed rather than the prior's.
+
+State (on `AgentState`)
+-----------------------
+* `plan` stays the measurement points only; a measurement is taken at plan[0] alone.
+* `route` (k, 2) holds the via-points of the leg to plan[0], in flying order; they are
+  not measurement points. A driver flies position -> route... -> plan[0] and measures
+  at plan[0]; the mission it uploads is `mission(state)`: route then plan, with a
+  parallel `is_measurement` mask. The route is recomputed at every step.
+* `unsafe` is U on the test grid (rows = y), for logging next to the eq. 8 map.
+* `order_changes`, `detours` count the steps that reordered the plan and that routed a
+  leg; `StepResult.reordered` and `StepResult.route` report them per step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy.ndimage import distance_transform_edt
+
+from planner import routing
+from planner.hotspots import Extent
+
+if TYPE_CHECKING:
+    from planner.agent import AgentState
+
+HORIZON = 3  # upcoming points judged by the bound rather than the mean
+DEFER = True  # put off unsafe next points rather than move them at once
+
+
+def unsafe_set(mean: np.ndarray, var: np.ndarray, shape: tuple[int, int], threshold: float,
+               kappa: float) -> np.ndarray:
+    """U: True where mu + kappa sigma exceeds the threshold, as an image (rows = y)."""
+    ucb = np.asarray(mean) + kappa * np.sqrt(np.maximum(np.asarray(var), 0.0))
+    return ucb.reshape(shape) > threshold
+
+
+@dataclass(frozen=True)
+class Moved:
+    """Points after the move, which rows moved, and how many had nowhere to go."""
+
+    points: np.ndarray
+    moved: np.ndarray
+    failed: int
+
+
+def nearest_safe(points: np.ndarray, unsafe: np.ndarray, extent: Extent) -> Moved:
+    """Move each point whose grid cell is in `unsafe` to the centre of the nearest cell
+    that is not (Euclidean, in domain units). With no safe cell at all, nothing moves
+    and every unsafe point counts as failed."""
+    p = np.array(points, dtype=float, copy=True).reshape(-1, 2)
+    U = np.asarray(unsafe, dtype=bool)
+    rc = routing.cell_of(p, extent, U.shape)
+    bad = U[rc[:, 0], rc[:, 1]]
+    if not bad.any():
+        return Moved(p, bad, 0)
+    if U.all():
+        return Moved(p, np.zeros(len(p), dtype=bool), int(bad.sum()))
+    ny, nx = U.shape
+    dx, dy = (extent[1] - extent[0]) / (nx - 1), (extent[3] - extent[2]) / (ny - 1)
+    _, (ri, ci) = distance_transform_edt(U, sampling=(dy, dx), return_indices=True)
+    r, c = ri[rc[bad, 0], rc[bad, 1]], ci[rc[bad, 0], rc[bad, 1]]
+    p[bad] = np.column_stack([extent[0] + c * dx, extent[2] + r * dy])
+    return Moved(p, bad, 0)
+
+
+def prepare(state: AgentState) -> None:
+    """Before the first leg: put the initial plan in a short visiting order."""
+    if len(state.plan) > 1:
+        state.plan = state.plan[routing.order(state.position, state.plan)]
+        state.order_changes += 1
+    state.intent = state.plan.copy()
+
+
+@dataclass(frozen=True)
+class Replan:
+    moved: int
+    failed: int
+    reordered: bool
+    route: int
+
+
+def _reorder(state: AgentState) -> bool:
+    """2-opt the active part from the position and the deferred tail after it, each from
+    its current order (nearly optimal already after small moves); the intended points
+    are permuted with the plan."""
+    n, k = len(state.plan), state.deferred
+    idx = np.arange(n)
+    head, tail = idx[: n - k], idx[n - k:]
+    if len(head):
+        head = head[routing.order(state.position, state.plan[head], np.arange(len(head)))]
+    if len(tail):
+        start = state.plan[head[-1]] if len(head) else state.position
+        tail = tail[routing.order(start, state.plan[tail], np.arange(len(tail)))]
+    perm = np.concatenate([head, tail])
+    state.plan, state.intent = state.plan[perm], state.intent[perm]
+    return not np.array_equal(perm, idx)
+
+
+def replan(state: AgentState, horizon: int = HORIZON, defer: bool = DEFER) -> Replan:
+    """The `safe` part of a step, after the GP update: unsafe set, moves, order, route."""
+    cfg = state.config
+    U = unsafe_set(state.mean, state.var, cfg.grid_shape, cfg.threshold, cfg.kappa)
+    state.unsafe = U
+    state.route = np.zeros((0, 2))
+    n = len(state.plan)
+    if n == 0:
+        return Replan(0, 0, False, 0)
+    if state.intent is None or len(state.intent) != n:
+        state.intent = state.plan.copy()
+    touched = False
+    state.deferred = min(state.deferred, n)
+    if state.deferred == n:  # only deferred points are left: they are due now
+        state.deferred, touched = 0, True
+    h = min(horizon, n - state.deferred)
+    rc = routing.cell_of(state.intent[:h], cfg.extent, U.shape)
+    ok = np.nonzero(~U[rc[:, 0], rc[:, 1]])[0]
+    lead = [tuple(p) for p in state.intent[: ok[0]]] if defer and len(ok) else []
+    if lead and not any(p in state.deferred_once for p in lead):
+        # The next points are unsafe only for now: fly on to the first safe one and come
+        # back to them at the end, when the map around them is known.
+        j = len(lead)
+        state.intent = np.vstack([state.intent[j:], state.intent[:j]])
+        state.plan = np.vstack([state.plan[j:], state.plan[:j]])
+        state.deferred += j
+        state.deferred_once.update(lead)
+        touched = True
+    # Every point is placed afresh from where it was meant to be, so a point pushed out
+    # of a region that later proves safe goes back.
+    m = nearest_safe(state.intent, U, cfg.extent)
+    changed = np.any(m.points != state.plan, axis=1)
+    state.plan = m.points
+    moved = int(changed.sum())
+    reordered = False
+    if moved or touched:
+        reordered = _reorder(state) or touched
+        state.order_changes += int(reordered)
+    if routing.leg_crosses(U, cfg.extent, state.position, state.plan[0]):
+        state.route = routing.detour(U, cfg.extent, state.position, state.plan[0])
+        state.detours += int(len(state.route) > 0)
+    return Replan(moved, m.failed, reordered, len(state.route))
+
+
+def mission(state: AgentState) -> tuple[np.ndarray, np.ndarray]:
+    """What a driver uploads: the route's via-points then the plan, and a parallel mask
+    that is True for measurement points (the plan) and False for via-points."""
+    pts = np.vstack([state.route.reshape(-1, 2), state.plan.reshape(-1, 2)])
+    is_measurement = np.concatenate([np.zeros(len(state.route), dtype=bool),
+                                     np.ones(len(state.plan), dtype=bool)])
+    return pts, is_measurement
