@@ -12,16 +12,20 @@ three things, and keeps the paper's circles as a logged summary:
    it (`planner.routing.detour`) when it crosses; the remaining points are visited in
    a short order (nearest neighbour, then 2-opt), re-optimised whenever points move.
 
-Which points are judged by the bound
-------------------------------------
-At the start sigma = alpha everywhere, so with kappa alpha > g_thresh every unvisited
-point is in U; moving them all to the edge of the little explored patch would pile
-the whole plan onto it and lose the map. So the bound judges the next `horizon` points
-of the (short, ordered) plan: those the vehicle reaches before it learns much more.
-Points further ahead are judged by the mean (kappa = 0, the paper's eq. 8 map) and are
-judged again, by the bound, when they come within the horizon. The ordering makes
-this work: the next point of a short tour is close to where the vehicle has just
-measured, so the bound there is informed rather than the prior's.
+Keeping the map while staying out
+---------------------------------
+At the start sigma = alpha everywhere, so for kappa alpha >= g_thresh - (prior mean)
+every unvisited cell is in U and the method can only creep out from where it has
+measured; kappa is therefore set below that (0.75 in the shipped scenarios, where
+alpha = g_thresh = 1). Two rules keep the random, space-filling design of the plan,
+and so the accuracy, while U changes under it:
+
+* Moves are made from `intent`, where each point was meant to be, afresh at every
+  step: a point pushed out of a region that later proves safe goes back.
+* Deferral: when the next point is in U but one of the next `HORIZON` points is not,
+  the vehicle flies on to that one and the unsafe ones go to the end of the plan (the
+  `deferred` tail, visited in its own short order), once each, to be judged again when
+  the map around them is known. Only a point that cannot be put off is moved now.
 
 State (on `AgentState`)
 -----------------------
@@ -31,8 +35,12 @@ State (on `AgentState`)
   at plan[0]; the mission it uploads is `mission(state)`: route then plan, with a
   parallel `is_measurement` mask. The route is recomputed at every step.
 * `unsafe` is U on the test grid (rows = y), for logging next to the eq. 8 map.
+* `intent` (parallel to `plan`) is where each point was meant to be; `deferred` is how
+  many points at the end of the plan were put off; `deferred_once` their intents.
 * `order_changes`, `detours` count the steps that reordered the plan and that routed a
-  leg; `StepResult.reordered` and `StepResult.route` report them per step.
+  leg; `StepResult.reordered` and `StepResult.route` report them per step, and
+  `StepResult.plan_changed` is True for any of moves, reordering or a route, so a
+  driver re-uploads. `StepResult.moved` counts plan points whose position changed.
 """
 
 from __future__ import annotations
@@ -49,7 +57,7 @@ from planner.hotspots import Extent
 if TYPE_CHECKING:
     from planner.agent import AgentState
 
-HORIZON = 3  # upcoming points judged by the bound rather than the mean
+HORIZON = 3  # how far ahead deferral looks for a safe next point
 DEFER = True  # put off unsafe next points rather than move them at once
 
 
