@@ -46,6 +46,7 @@ class Counters:
     replayed: int = 0  # refused by signing: timestamp not newer than the stream's last
     rejected_commands: int = 0  # COMMAND_ACK other than ACCEPTED
     rejected_mission: int = 0  # MISSION_ACK with an error result
+    handler_errors: int = 0  # a well-formed message whose handling raised (a stub bug)
 
     def summary(self) -> str:
         return " ".join(f"{k}={v}" for k, v in self.__dict__.items())

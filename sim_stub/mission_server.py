@@ -32,6 +32,8 @@ RELATIVE_FRAMES = {mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOB
 AMSL_FRAMES = {mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT}
 MAX_ITEMS = 700  # ArduCopter's default storage on SITL is of this order
 MAX_RETRIES = 5
+MAX_SPEED_M_S = 50.0  # DO_CHANGE_SPEED items above this are refused
+MAX_ACCEPTANCE_M = 100.0  # a waypoint acceptance radius above this is refused
 
 
 @dataclass(frozen=True)
@@ -58,6 +60,12 @@ class ItemChecker:
             return item, mavlink.MAV_MISSION_ACCEPTED  # home: ArduPilot keeps its own
         if m.command not in MISSION_COMMANDS:
             return None, mavlink.MAV_MISSION_UNSUPPORTED
+        if m.command == mavlink.MAV_CMD_DO_CHANGE_SPEED and not (
+            m.param2 == -1 or 0 < m.param2 <= MAX_SPEED_M_S  # NaN fails both: refused
+        ):
+            return None, mavlink.MAV_MISSION_INVALID_PARAM2
+        if m.command == NAV_WAYPOINT and m.param2 > MAX_ACCEPTANCE_M:
+            return None, mavlink.MAV_MISSION_INVALID_PARAM2  # reached from anywhere
         positional = m.command in (NAV_WAYPOINT, NAV_LAND, NAV_TAKEOFF) or m.command in (
             mavlink.MAV_CMD_NAV_LOITER_UNLIM, mavlink.MAV_CMD_NAV_LOITER_TIME,
         )

@@ -19,7 +19,7 @@ import numpy as np
 
 from sim_stub import personality as pm
 from sim_stub.mavlink_endpoint import AUTOPILOT_COMPONENT, Endpoint, mavlink
-from sim_stub.mission_server import ItemChecker, MissionServer
+from sim_stub.mission_server import MAX_SPEED_M_S, ItemChecker, MissionServer
 from sim_stub.truth_log import TruthLog
 from sim_stub.vehicle import ON_GROUND, MissionItem, Vehicle
 from vehicle_io.geodesy import GeoFrame
@@ -43,6 +43,13 @@ ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 FAILED = mavlink.MAV_RESULT_FAILED
 DENIED = mavlink.MAV_RESULT_DENIED
 UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
+# What a PARAM_SET may set, in SI units (autopilots bound their parameters too): a speed
+# of 1e-40 m/s or an acceptance radius of 1e36 m is refused, the old value echoed.
+PARAM_RANGES = {
+    "speed": (0.1, 50.0), "accel": (0.1, 50.0), "climb": (0.1, 20.0),
+    "acceptance": (0.05, 100.0), "takeoff_alt": (0.5, 1000.0), "rtl_alt": (0.0, 1000.0),
+}  # fmt: skip
+MIN_INTERVAL_S = 0.001  # SET_MESSAGE_INTERVAL: faster requests are capped (1 kHz)
 
 
 @dataclass
@@ -303,6 +310,13 @@ class SimVehicle:
     # ---- incoming -----------------------------------------------------------------
 
     def handle(self, m, wall: float) -> None:
+        """Act on one accepted message; a handler that raises is counted, not fatal."""
+        try:
+            self._handle(m, wall)
+        except Exception:  # nonsense fields must not stop the vehicle; the fuzz tests
+            self.ep.counters.handler_errors += 1  # require this counter to stay 0
+
+    def _handle(self, m, wall: float) -> None:
         kind = m.get_type()
         tsys = getattr(m, "target_system", 0)
         tcomp = getattr(m, "target_component", 0)
@@ -439,9 +453,11 @@ class SimVehicle:
             up = z if relative else z - self.geo.alt0
         else:
             up = self.v.pos[2]
-        if up > self.cfg.max_alt_m:
-            return DENIED
+        if up > self.cfg.max_alt_m or up < 0:
+            return DENIED  # above the limit, or below the ground
         if math.isfinite(p[0]) and p[0] > 0:
+            if p[0] > MAX_SPEED_M_S:
+                return DENIED
             self.v.speed_override = p[0]
         return ACCEPTED if self.v.reposition(e, n, up) else FAILED
 
@@ -465,12 +481,12 @@ class SimVehicle:
         elif us == 0:
             stream.interval = self.defaults[_int(p[0])]
         else:
-            stream.interval = us / 1e6
+            stream.interval = max(us / 1e6, MIN_INTERVAL_S)
         stream.next_sim = stream.next_wall = 0.0
         return ACCEPTED
 
     def _cmd_speed(self, p, _pos) -> int:
-        if not math.isfinite(p[1]) or p[1] <= 0:
+        if not math.isfinite(p[1]) or not 0 < p[1] <= MAX_SPEED_M_S:
             return DENIED
         self.v.speed_override = p[1]
         return ACCEPTED
@@ -499,6 +515,10 @@ class SimVehicle:
                 self._param_value(name)
         elif kind == "PARAM_SET" and m.param_id in self.p.params:
             attr, factor = self.p.params[m.param_id]
-            if math.isfinite(m.param_value) and m.param_value > 0:
-                setattr(self.v.params, attr, m.param_value * factor)
+            lo, hi = PARAM_RANGES[attr]
+            value = m.param_value * factor
+            if math.isfinite(value) and value > 0 and lo <= value <= hi:
+                setattr(self.v.params, attr, value)
+            else:
+                self.ep.counters.rejected_commands += 1
             self._param_value(m.param_id)  # echoed, changed or not, as autopilots do
