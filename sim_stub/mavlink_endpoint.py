@@ -25,6 +25,7 @@ from dataclasses import dataclass
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
+from vehicle_io.mav import drop_partial_frame  # noqa: E402
 from vehicle_io.signing import SignatureGuard, enable_signing  # noqa: E402
 
 AUTOPILOT_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1
@@ -39,6 +40,7 @@ class Counters:
     dropped_tx: int = 0
     bad_bytes: int = 0
     crc_errors: int = 0
+    truncated: int = 0  # datagrams ending inside a frame (the rest is not awaited)
     unknown_ids: int = 0
     other_errors: int = 0
     unsigned: int = 0  # refused by signing: no signature
@@ -149,6 +151,9 @@ class Endpoint:
     def _parse(self, data: bytes, addr: tuple[str, int]) -> list[mavlink.MAVLink_message]:
         try:
             parsed = self.mav.parse_buffer(data) or []
+            # A frame cut short must not swallow the next datagram's genuine messages.
+            if drop_partial_frame(self.mav):
+                self.counters.truncated += 1
         except Exception:  # pymavlink raises on some malformed input even when robust
             self.counters.other_errors += 1
             return []

@@ -201,6 +201,34 @@ def test_params_modes_and_position_targets(stub, name, value, index, lat, lon, a
     s.send(m.MAVLink_timesync_message(0, index))
 
 
+def test_a_cut_frame_does_not_swallow_the_next_datagram(stub):
+    """A header announcing 255 bytes, then a genuine request in its own datagram: the
+    request is answered (the stub does not wait for the announced bytes)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.2)
+    enc = mavlink.MAVLink(None, 250, 191)
+    request = mavlink.MAVLink_command_long_message(
+        1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+        0, 0, 0, 0, 0, 0).pack(enc)  # fmt: skip
+    rx = mavlink.MAVLink(None)
+    rx.robust_parsing = True
+    got = set()
+    try:
+        sock.sendto(b"\xfd\xff\x00\x00", ("127.0.0.1", stub.port))
+        sock.sendto(request, ("127.0.0.1", stub.port))
+        deadline = time.monotonic() + 2
+        while "AUTOPILOT_VERSION" not in got and time.monotonic() < deadline:
+            try:
+                data = sock.recv(65535)
+            except TimeoutError:
+                continue
+            got |= {m.get_type() for m in rx.parse_buffer(data) or []}
+    finally:
+        sock.close()
+    assert "AUTOPILOT_VERSION" in got
+
+
 def test_still_answers_after_the_fuzz(stub):
     """Runs after the fuzz tests above (file order): liveness, then the counters."""
     time.sleep(0.5)
@@ -210,5 +238,6 @@ def test_still_answers_after_the_fuzz(stub):
     assert "Traceback" not in out
     c = _counters(out)
     assert c["bad_bytes"] > 0 and c["crc_errors"] > 0 and c["unknown_ids"] > 0
+    assert c["truncated"] > 0
     assert c["rejected_commands"] > 0 and c["rejected_mission"] > 0
     assert c["handler_errors"] == 0, out  # every absurd field was refused by a check

@@ -225,9 +225,9 @@ def test_clients_without_the_key_hear_nothing_and_change_nothing(key_file):
     try:
         url = f"udpout:127.0.0.1:{s.port}"
         with pytest.raises(NoHeartbeatError, match="no heartbeat from system 1"):
-            Vehicle.connect(url, 1, 1.5)
+            Vehicle.connect(url, 1, 1.0)
         with pytest.raises(NoHeartbeatError, match="no heartbeat from system 1"):
-            Vehicle.connect(url, 1, 1.5, signing_key=OTHER_KEY)
+            Vehicle.connect(url, 1, 1.0, signing_key=OTHER_KEY)
         # Raw commands (GUIDED, forced arm) from both: none may take effect.
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
             for enc in (Encoder(), Encoder(OTHER_KEY)):

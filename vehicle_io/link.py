@@ -25,13 +25,14 @@ from __future__ import annotations
 import re
 import select
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
 from planner.errors import GphtError
 
 from .errors import LinkURLError, NoHeartbeatError, VehicleIOError, WrongSystemIdError
-from .mav import mavlink, mavutil
+from .mav import drop_partial_frame, mavlink, mavutil
 from .signing import SignatureGuard, SignatureStats, setup_connection
 
 DEFAULT_SOURCE_SYSTEM = 250
@@ -114,6 +115,10 @@ class Link:
         except (OSError, ValueError) as e:
             raise VehicleIOError(f"cannot open {self.url}: {e}") from e
         self.mav = self.conn.mav
+        self.truncated = 0  # datagrams that ended inside a frame (dropped, not carried over)
+        self._stash: deque[Any] = deque()  # whole frames taken out ahead of a new datagram
+        if self.url.scheme in ("udpin", "udpout"):
+            self._frame_per_datagram()
         self.signing: SignatureGuard | None = None
         if signing_key is not None:
             try:
@@ -124,6 +129,26 @@ class Link:
         self.source_system = source_system
         self.source_component = source_component
         self._last_heartbeat_sent = -HEARTBEAT_PERIOD_S
+
+    def _frame_per_datagram(self) -> None:
+        # mavutil's UDP recv_msg reads one datagram, appends it to the parser's buffer and
+        # returns at most one message. Before a new datagram is appended, take out the
+        # whole frames still buffered (kept for `recv`) and drop an unfinished one (see
+        # mav.drop_partial_frame), so that garbage cannot swallow the next datagram.
+        recv = self.conn.recv
+
+        def recv_datagram(n=None):
+            data = recv(n)
+            if data:
+                mav = self.conn.mav
+                while (msg := mav.parse_char(b"")) is not None:
+                    self.conn.post_message(msg)
+                    self._stash.append(msg)
+                if drop_partial_frame(mav):
+                    self.truncated += 1
+            return data
+
+        self.conn.recv = recv_datagram
 
     @property
     def signature_stats(self) -> SignatureStats:
@@ -149,7 +174,7 @@ class Link:
         while True:
             self.heartbeat_if_due()
             try:
-                msg = self.conn.recv_msg()
+                msg = self._stash.popleft() if self._stash else self.conn.recv_msg()
             except OSError as e:
                 raise VehicleIOError(f"link {self.url} failed: {e}") from e
             if msg is not None:

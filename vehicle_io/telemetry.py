@@ -6,12 +6,17 @@ events it produced (`Reached`, `SensorReading`, `ModeChanged`, `ArmedChanged`,
 (`time.monotonic()`), so that a caller can pair a sensor reading that arrived just
 before a MISSION_ITEM_REACHED with it: each `Reached` holds the latest reading received
 at or before it (`reading`) and the position at that moment.
+
+Values no vehicle can report (a latitude beyond ±90°, a longitude beyond ±180°) are not
+taken in: the message is dropped and counted in `rejected` by type, so a planner never
+places a measurement from them. A non-finite sensor value is passed on as it is: the
+planner logs it and keeps it out of the GP.
 """
 
 from __future__ import annotations
 
 import time
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass
 
 from .autopilot import Autopilot
@@ -87,6 +92,10 @@ DEFAULT_RATES_HZ: dict[int, float] = {
 _REBOOT_SLACK_MS = 2000
 
 
+def _valid_latlon(lat_e7: int, lon_e7: int) -> bool:
+    return -900_000_000 <= lat_e7 <= 900_000_000 and -1_800_000_000 <= lon_e7 <= 1_800_000_000
+
+
 class Telemetry:
     """The latest state of one vehicle (system `target_system`, component 1)."""
 
@@ -116,6 +125,7 @@ class Telemetry:
         self.reached: deque[Reached] = deque()  # consumed by the caller: pop_reached()
         self.reached_history: deque[Reached] = deque(maxlen=history)
         self.messages: dict[str, object] = {}  # latest message of each type, for debugging
+        self.rejected: Counter[str] = Counter()  # messages dropped for impossible values
 
     # --- queries -------------------------------------------------------------------------
     @property
@@ -192,6 +202,9 @@ class Telemetry:
         return events
 
     def _on_global_position_int(self, msg, now: float) -> None:
+        if not _valid_latlon(msg.lat, msg.lon):
+            self.rejected["GLOBAL_POSITION_INT"] += 1
+            return
         self.position = Position(msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1000.0,
                                  msg.alt / 1000.0, msg.time_boot_ms, now)  # fmt: skip
 
@@ -199,6 +212,9 @@ class Telemetry:
         self.gps_fix_type, self.satellites = msg.fix_type, msg.satellites_visible
 
     def _on_home_position(self, msg, now: float) -> None:
+        if not _valid_latlon(msg.latitude, msg.longitude):
+            self.rejected["HOME_POSITION"] += 1
+            return
         self.home = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
 
     def _on_extended_sys_state(self, msg, now: float) -> None:
