@@ -44,6 +44,18 @@ def free_udp_ports(count: int, consecutive: bool = False) -> list[int]:
     raise RuntimeError(f"no {count} free UDP ports found")
 
 
+# One BLAS thread per child unless the caller chose otherwise: N planners and the stub
+# already run in parallel, and the GP's products (at most n_trn rows against the test
+# grid) are too small to gain from threads. Measured here on 2 cores: the paper agent's step
+# took 3x longer with OpenBLAS's default threads, and much longer under load.
+SINGLE_THREADED = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def child_env() -> dict[str, str]:
+    """The environment of a child process: ours, single-threaded BLAS by default."""
+    return {**SINGLE_THREADED, **os.environ, "PYTHONUNBUFFERED": "1"}
+
+
 @dataclass
 class ProcessGroup:
     """The processes one run started."""
@@ -54,8 +66,7 @@ class ProcessGroup:
         """Start `argv` with stdout and stderr to the file `log`."""
         with open(log, "w") as out:
             p = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, text=True,
-                                 stdin=subprocess.DEVNULL,
-                                 env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                                 stdin=subprocess.DEVNULL, env=child_env())
         self.procs.append(p)
         return p
 
