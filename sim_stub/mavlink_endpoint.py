@@ -121,6 +121,8 @@ class Endpoint:
 
     def flush(self, now: float) -> None:
         """Send delayed datagrams whose time has come."""
+        if self.signing is not None:
+            self.signing.keep_up_with_clock()
         while self._outbox and self._outbox[0][0] <= now:
             self._send(self._outbox.popleft()[1])
 

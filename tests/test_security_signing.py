@@ -372,3 +372,25 @@ def test_stub_refuses_a_bad_key_file_in_one_line(tmp_path):
         assert r.returncode == 2
         assert r.stderr.strip().count("\n") == 0 and str(path) in r.stderr
         assert "Traceback" not in r.stderr and "not a key" not in r.stderr
+
+
+def test_timestamps_keep_up_with_the_clock_for_a_restarted_receiver():
+    """A receiver that restarted (a rebooted vehicle) refuses a new stream more than a
+    minute behind its clock; a long session must therefore not lag the wall clock."""
+    out: list[bytes] = []
+
+    class Sink:
+        def write(self, b: bytes) -> None:
+            out.append(bytes(b))
+
+    key = bytes.fromhex(KEY_HEX)
+    tx = mavlink.MAVLink(Sink(), *LEGIT_IDS)
+    guard = enable_signing(tx, key, initial_timestamp=mavlink_timestamp(time.time() - 300))
+    tx.heartbeat_send(6, 8, 0, 0, 0)  # five minutes behind
+    guard.keep_up_with_clock()
+    tx.heartbeat_send(6, 8, 0, 0, 0)
+    rx = mavlink.MAVLink(None, 1, 1)
+    rx.robust_parsing = True
+    enable_signing(rx, key)  # just started: its clock is now
+    assert [m.get_type() for b in out for m in rx.parse_buffer(b) or []] == [
+        "BAD_DATA", "HEARTBEAT"]  # fmt: skip

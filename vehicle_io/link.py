@@ -156,6 +156,8 @@ class Link:
         return self.signing.stats if self.signing else SignatureStats()
 
     def send_heartbeat(self) -> None:
+        if self.signing is not None:
+            self.signing.keep_up_with_clock()  # once a second is plenty
         self.mav.heartbeat_send(
             mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE
         )

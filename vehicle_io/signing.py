@@ -115,6 +115,14 @@ class SignatureGuard:
     def __repr__(self) -> str:  # never show the key
         return f"SignatureGuard({self.stats})"
 
+    def keep_up_with_clock(self) -> None:
+        """Raise our signing timestamp to the wall clock. pymavlink only adds one per
+        message sent, so a long session falls minutes behind real time, and a receiver
+        that restarted (a rebooted vehicle) refuses a new stream more than a minute
+        behind its own clock. MAVProxy does the same every 10 s."""
+        s = self.mav.signing
+        s.timestamp = max(s.timestamp, mavlink_timestamp())
+
     def _check(self, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
         key = self.mav.signing.secret_key
         expected = hashlib.sha256(key + bytes(msgbuf[:-SIGNATURE_LEN])).digest()[:SIGNATURE_LEN]
