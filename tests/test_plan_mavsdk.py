@@ -181,7 +181,8 @@ async def fly_mavsdk(s: Scenario, port: int, personality: str) -> Flight:
                 elif kind == "NAMED_VALUE_FLOAT" and data["name"] == s.vehicle["sensor_name"]:
                     reading = data
                 elif kind == "MISSION_ACK" and data["type"] == MISSION_ACCEPTED:
-                    acks += 1
+                    # Capped: a repeated ACK (MAVSDK re-sent the last item) is not a mission.
+                    acks = min(acks + 1, len(sent))
                 elif kind == "MISSION_ITEM_REACHED" and acks:
                     first, count = sent[acks - 1]
                     k = data["seq"] - first_seq
