@@ -40,6 +40,10 @@ def add_parser(sub) -> None:
     p.add_argument("--speedup", type=float, default=50.0, help="stub simulated/wall time")
     p.add_argument("--out", type=Path, help="run folder (default runs/ID)")
     p.add_argument("--personality", choices=("ardupilot", "px4"), default="ardupilot")
+    p.add_argument("--loss", type=float, default=0.0,
+                   help="stub: drop probability per packet and direction")
+    p.add_argument("--latency", type=float, default=0.0, metavar="MS",
+                   help="stub: delay per packet and direction")
     p.add_argument("--timeout", type=float, default=600.0, help="wall seconds for the run")
     p.set_defaults(func=cmd_run)
 
@@ -79,6 +83,7 @@ def cmd_run(args) -> int:
         stub = group.start(gpht_command(
             "stub", "--config", s.path, "--vehicles", n, "--port", vehicle_ports[0],
             "--speedup", args.speedup, "--personality", args.personality,
+            "--loss", args.loss, "--latency", args.latency,
             "--truth-log", out / "truth.jsonl"), stub_log)
         try:
             wait_for_line(stub, stub_log, "stub ready", 30.0)

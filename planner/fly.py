@@ -8,10 +8,11 @@ without stopping and never goes back to a point it has measured. Peers' messages
 read without waiting and given to the next step. Everything is written to the SQLite
 store before the planner acts on it; a restarted planner resumes from it.
 
-Mission numbering: each upload holds the remaining plan, so waypoint k of upload u is
-measurement number `first_index(u) + k`. A reached event is matched to the upload that
-was on the vehicle when the event arrived (by receive time against the upload's ACK),
-so an event that races an upload is not misread.
+Mission numbering: each upload holds the remaining plan. A reached event names an item
+of the upload that was on the vehicle when the event arrived (by receive time against
+the upload's ACK), and so a planned point; that point is then found in the remaining
+plan. So an event that races an upload, comes twice or late, or follows a lost one, is
+never misread.
 """
 
 from __future__ import annotations
@@ -31,15 +32,20 @@ from planner.scenario import Scenario, field_of, homes, initial_plans
 from planner.sharing import Measurement, PeerMessage
 from planner.store import Store
 from vehicle_io.client import Vehicle
-from vehicle_io.errors import MissionRejectedError
+from vehicle_io.errors import CommandError, MissionRejectedError
 from vehicle_io.geodesy import GeoFrame
 from vehicle_io.items import waypoint_seq
+from vehicle_io.mav import mavlink
 from vehicle_io.missionfiles import write_plan
-from vehicle_io.telemetry import DEFAULT_RATES_HZ, Position, Reached, Rebooted
+from vehicle_io.telemetry import DEFAULT_RATES_HZ, Reached, Rebooted
 
 UPLOAD_ATTEMPTS = 5
+COMMAND_ATTEMPTS = 5
+# Error ACKs that say "try again" (the vehicle gave up on a lossy transfer), not "no".
+TRANSIENT_RESULTS = (mavlink.MAV_MISSION_OPERATION_CANCELLED, mavlink.MAV_MISSION_ERROR)
 LINK_TIMEOUT_S = 3.0  # no HEARTBEAT for this long: the link is down (MAVSDK uses 3 s)
 AHEAD_GRACE_S = 1.0  # how long the vehicle must be seen past our next point to act
+FRESH_MS = 200  # a reading and a position this close in vehicle time were taken together
 
 
 def bounded(plan: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -156,8 +162,10 @@ class Planner:
                 outcome = "accepted"
                 break
             except MissionRejectedError as exc:
-                record(f"failed: {exc}")
-                raise
+                if exc.result not in TRANSIENT_RESULTS or attempt == UPLOAD_ATTEMPTS:
+                    record(f"failed: {exc}")
+                    raise
+                record(f"retry {attempt}: {exc}")
             except GphtError as exc:
                 if self.holds(items):
                     outcome = "verified"
@@ -197,9 +205,9 @@ class Planner:
         except GphtError as exc:
             self.event("set-current", f"not confirmed: {exc}")
 
-    def waypoint_of(self, ev: Reached) -> tuple[int, np.ndarray] | None:
-        """The measurement number a reached event stands for and its planned point, or
-        None (home, or an item of no upload)."""
+    def waypoint_of(self, ev: Reached) -> np.ndarray | None:
+        """The planned point of the mission item a reached event names, in the upload
+        that was on the vehicle when the event arrived; None for home or no such item."""
         assert self.vehicle is not None
         mission = None
         for u in self.uploads:
@@ -210,28 +218,35 @@ class Planner:
         k = ev.seq - waypoint_seq(self.vehicle.autopilot, 0)
         if not 0 <= k < mission.count:
             return None
-        return mission.first_index + k, mission.points[k]
+        return mission.points[k]
 
-    def where(self, ev: Reached, planned: np.ndarray) -> tuple[float, float, Position | None]:
-        """Where the reading was taken: the reported position if it is as fresh as the
-        reading (the stub sends the reading at the moment it reaches the item), else the
-        planned waypoint, which the vehicle was within the acceptance radius of. A high
-        speedup thins position messages out in simulated time, so a stale position can
-        be tens of metres off while the waypoint is within a metre."""
-        pos = ev.position
-        r = ev.reading
-        if pos is not None and (r is None or abs(pos.time_boot_ms - r.time_boot_ms) <= 200):
-            x, y = self.frame.from_geodetic(pos.lat, pos.lon)
-            return float(x), float(y), pos
-        return float(planned[0]), float(planned[1]), pos
+    def slot_of(self, point: np.ndarray) -> int | None:
+        """Where a planned point sits in the remaining plan (None: measured already, or
+        relocated since). Points are matched exactly: uploads hold copies of the plan."""
+        hits = np.nonzero(np.all(self.state.plan == point, axis=1))[0]
+        return int(hits[0]) if len(hits) else None
 
-    def reading(self, ev: Reached, x: float, y: float) -> float:
+    def observe(self, ev: Reached, planned: np.ndarray) -> tuple[float, float, float] | None:
+        """(x, y, value) of the reading taken at a reached item, or None if it was lost.
+
+        The stub (like a sensor-carrying autopilot) sends the position and the reading
+        at the moment it reaches an item, then MISSION_ITEM_REACHED. On a lossy link
+        either may be lost, and the newest one received may then be a streamed one
+        from elsewhere. A reading older than the position by more than
+        `FRESH_MS` is such a stale one: the point stays in the plan to be flown again.
+        The position is the reported one when it is as fresh as the reading, else the
+        planned point, which the vehicle was within the acceptance radius of.
+        (With the virtual sensor the field is sampled at the planned point.)"""
         if self.virtual_field is not None:
-            return float(self.virtual_field(np.array([x, y])))
-        r = ev.reading or (self.vehicle.telemetry.last_reading if self.vehicle else None)
-        if r is None:
-            return math.nan
-        return r.value
+            x, y = float(planned[0]), float(planned[1])
+            return x, y, float(self.virtual_field(np.array([x, y])))
+        r, p = ev.reading, ev.position
+        if r is None or (p is not None and p.time_boot_ms - r.time_boot_ms > FRESH_MS):
+            return None
+        if p is not None and abs(p.time_boot_ms - r.time_boot_ms) <= FRESH_MS:
+            x, y = self.frame.from_geodetic(p.lat, p.lon)
+            return float(x), float(y), r.value
+        return float(planned[0]), float(planned[1]), r.value
 
     def plausible(self, value: float) -> bool:
         """A finite reading, and not far outside the field's stated bounds (more than one
@@ -246,24 +261,42 @@ class Planner:
         return lo - span <= value <= hi + span
 
     def on_reached(self, ev: Reached) -> None:
-        found = self.waypoint_of(ev)
-        if found is None or found[0] < self.state.step:
-            return  # home, or an event for a point already measured
-        index, planned = found
-        if index > self.state.step:
-            self.event("gap", f"reached measurement {index} while expecting "
-                              f"{self.state.step}; measuring here")
-        x, y, pos = self.where(ev, planned)
-        value = self.reading(ev, x, y)
+        """A measurement point reached: read, step, and upload if the plan changed.
+
+        Events are matched to plan points, not to positions in the plan, so an event
+        that arrives late, twice, or after a lost one is never misread: a point no
+        longer in the plan was measured (or moved) already and is ignored; a point
+        further down the plan means the ones before it were passed unseen (their
+        events lost): it is measured now, and the ones passed stay in the plan until
+        `watch_progress` sends the vehicle back for them."""
+        planned = self.waypoint_of(ev)
+        slot = None if planned is None else self.slot_of(planned)
+        if slot is None:
+            return
+        st = self.state
+        seen = self.observe(ev, planned)
+        if seen is None:
+            # Fly it again later: to the end of the plan, after what the vehicle is
+            # flying now, so the mission on board still matches the plan's order.
+            self.event("no-reading", "reading lost at a reached point; flown again later")
+            st.plan = st.plan[[*range(slot), *range(slot + 1, len(st.plan)), slot]]
+            self.store.add_plan(st.step, "reading lost", st.plan)
+            return
+        if slot > 0:
+            self.event("gap", f"reached a point {slot} ahead of the next; the {slot} "
+                              "passed unseen stay in the plan")
+            st.plan = st.plan[[slot, *range(slot), *range(slot + 1, len(st.plan))]]
+            self.store.add_plan(st.step, "reached out of order", st.plan)
+        x, y, value = seen
         if not self.plausible(value):
-            self.event("bad-reading", f"reading {value} at measurement {self.state.step} "
+            self.event("bad-reading", f"reading {value} at measurement {st.step} "
                                       "kept out of the GP")
             value = math.nan
-        m = Measurement(self.config.agent, self.state.step, x, y, value)
-        boot_ms = ev.reading.time_boot_ms if ev.reading else (pos.time_boot_ms if pos else 0)
-        sim_time = boot_ms / 1000.0
+        m = Measurement(self.config.agent, st.step, x, y, value)
+        clock = ev.reading or ev.position
+        sim_time = clock.time_boot_ms / 1000.0 if clock else 0.0
         lat, lon, _ = self.frame.to_geodetic(x, y)
-        self.store.add_measurement(m, self.state.step, float(lat), float(lon), sim_time)
+        self.store.add_measurement(m, st.step, float(lat), float(lon), sim_time)
         self.take_step(m, ev.received, sim_time)
 
     def take_step(self, m: Measurement, since: float, sim_time: float) -> None:
@@ -325,10 +358,24 @@ class Planner:
         if not v.telemetry.in_air:
             if v.telemetry.time_boot_ms is not None and self.state.step == 0:
                 self.store.set_meta(mission_start_s=v.telemetry.time_boot_ms / 1000.0)
-            v.takeoff(self.altitude)
+            self.retry(lambda: v.takeoff(self.altitude), done=lambda: v.telemetry.in_air)
             self.event("takeoff", f"at {self.altitude:g} m")
         self.upload(reason)
-        v.start_mission()
+        self.retry(v.start_mission, done=lambda: v.telemetry.mode_role == "mission")
+
+    def retry(self, action, done, attempts: int = COMMAND_ATTEMPTS) -> None:
+        """Run a command sequence again when its acknowledgement never came (a lossy
+        link), unless `done()` shows it took effect anyway; a refusal is final."""
+        for attempt in range(1, attempts + 1):
+            try:
+                action()
+                return
+            except CommandError as exc:
+                if done():
+                    return  # the command got through; only its ACK was lost
+                if exc.result is not None or attempt == attempts:
+                    raise
+                self.event("retry", f"{exc}; attempt {attempt + 1}")
 
     def fly(self) -> None:
         v = self.vehicle
@@ -367,31 +414,36 @@ class Planner:
                 self.event("link", f"stream request failed: {exc}")
 
     def watch_progress(self) -> None:
-        """Catch what the planner missed: if MISSION_CURRENT keeps showing the vehicle
-        past the next point to measure (its reached events and readings were lost in a
-        link outage, or it flew on while this planner was down), send it back to the
-        first unmeasured point. Readings cannot be recovered after the fact, and a
-        point is measured once: measurement numbers are keyed in the store."""
-        v, t = self.vehicle, self.vehicle.telemetry
-        if not self.uploads or t.mission_seq is None or self.link_down:
+        """Catch what the planner missed. When MISSION_CURRENT keeps showing that the
+        vehicle will not visit any point still to be measured (their reached events and
+        readings were lost in a link outage, or it flew on while this planner was
+        down), upload the remaining plan again so it goes back for them. Readings cannot
+        be recovered after the fact, and each point is measured once: a point leaves
+        the plan when its measurement is stored."""
+        v = self.vehicle
+        assert v is not None
+        t = v.telemetry
+        if self.done or not self.uploads or t.mission_seq is None or self.link_down:
             return
         last = self.uploads[-1]
         if t.mission_current_received is None or t.mission_current_received < last.accepted:
             return
-        expected = waypoint_seq(v.autopilot, 0) + (self.state.step - last.first_index)
+        first = waypoint_seq(v.autopilot, 0)
         complete = t.mission_state == 5  # MISSION_STATE_COMPLETE
-        if t.mission_seq > expected or complete:
-            now = time.monotonic()
-            if self.ahead_since is None:
-                self.ahead_since = now
-            elif now - self.ahead_since > AHEAD_GRACE_S:
-                self.ahead_since = None
-                self.event("gap", f"vehicle at item {t.mission_seq}"
-                                  f"{' (complete)' if complete else ''} while measurement "
-                                  f"{self.state.step} is next; flying back to it")
-                self.upload("catch up")
-        else:
+        ahead = [] if complete else last.points[max(0, t.mission_seq - first):]
+        needed = any(self.slot_of(p) is not None for p in ahead)
+        if needed:
             self.ahead_since = None
+            return
+        now = time.monotonic()
+        if self.ahead_since is None:
+            self.ahead_since = now
+        elif now - self.ahead_since > AHEAD_GRACE_S:
+            self.ahead_since = None
+            self.event("gap", f"vehicle at item {t.mission_seq}"
+                              f"{' (complete)' if complete else ''} with "
+                              f"{len(self.state.plan)} points unmeasured; flying back")
+            self.upload("catch up")
 
     def finish(self) -> None:
         """Plan done: come home, land, and write the executed mission."""

@@ -30,6 +30,7 @@ from .mav import enum_name, mavlink
 from .transaction import Transaction
 
 MISSION_TIMEOUT_S = 1.5
+RESEND_S = 0.25  # the devguide's per-item timeout
 MISSION_RETRIES = 5
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION
 
@@ -92,6 +93,8 @@ class UploadTx(_MissionTx):
         self.items = list(items)
         check_items(self.items)
         self.requested: set[int] = set()
+        self.last_seq: int | None = None
+        self.last_request = 0.0
 
     def _send_count(self) -> None:
         self.mav.mission_count_send(self.target_system, self.target_component,
@@ -112,6 +115,7 @@ class UploadTx(_MissionTx):
             # current=1 on item 0 only: MAVSDK insists on exactly one current item.
             self.mav.send(self.items[seq].to_msg(self.target_system, self.target_component,
                                                  current=seq == 0))  # fmt: skip
+            self.last_seq, self.last_request = seq, now
             if seq not in self.requested:
                 self.requested.add(seq)
                 self._progress(now)
@@ -132,6 +136,16 @@ class UploadTx(_MissionTx):
             )
 
     def tick(self, now: float) -> None:
+        if (self.last_seq is not None and len(self.requested) < len(self.items)
+                and now - self.last_request > RESEND_S):
+            # On a lossy link the item we sent, or the vehicle's next request, may be
+            # lost; the vehicle re-requests only after its own timeout (about 1 s on
+            # ArduPilot). Sending the last requested item again is harmless either way:
+            # the vehicle takes it, or, holding it already, asks again for the next one.
+            self.last_request = now
+            it = self.items[self.last_seq]
+            self.mav.send(it.to_msg(self.target_system, self.target_component,
+                                    current=it.seq == 0))  # fmt: skip
         if not self._expired(now, "upload"):
             return
         if not self.requested:
