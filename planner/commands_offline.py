@@ -154,6 +154,8 @@ def _compare_one(args, config, s, out: Path) -> None:
              + figures.paths_figure(by_method, out))
 
     console = Console()
+    if not console.is_terminal:
+        console = Console(width=160)  # piped or logged: keep every column's figures whole
     table = Table(title=f"{s.scenario['name']}: means over {args.seeds} seeds")
     table.add_column("method")
     keys = [*SUMMARY_KEYS, "relocations", *(k for k in PATH_KEYS if k in summary[methods[0]])]
