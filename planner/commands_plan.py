@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from planner.agent import AgentConfig
 from planner.errors import GphtError
 from planner.fly import Planner, PlanOptions
 from planner.peers import parse_endpoint
+from planner.rerun_log import add_rerun_flags, logger_from_args
 from planner.scenario import load
 
 
@@ -24,6 +26,7 @@ def add_parser(sub) -> None:
     p.add_argument("--run-id", default="local", help="run id (shared by a run's planners)")
     p.add_argument("--heartbeat-timeout", type=float, default=15.0,
                    help="seconds to wait for the vehicle's first HEARTBEAT")
+    add_rerun_flags(p)
     p.set_defaults(func=cmd_plan)
 
 
@@ -37,13 +40,22 @@ def _endpoint(flag: str, text: str) -> tuple[str, int]:
 def cmd_plan(args) -> int:
     s = load(args.config)
     peers = tuple(_endpoint("--peers", p) for p in args.peers.split(",") if p.strip())
+    if not 1 <= args.agent <= s.scenario["agents"]:
+        raise GphtError(f"--agent: must be 1..{s.scenario['agents']}, got {args.agent}")
+    logger = logger_from_args(args, args.run_id, AgentConfig.from_scenario(s, args.agent),
+                              agents=list(range(1, s.scenario["agents"] + 1)),
+                              value_range=s.field["bounds"])
     opts = PlanOptions(
         agent=args.agent, connect=args.connect, out=args.out, system_id=args.system_id,
         listen=_endpoint("--listen", args.listen) if args.listen else None, peers=peers,
         run_id=args.run_id, heartbeat_timeout=args.heartbeat_timeout,
+        rerun=logger if logger.enabled else None,
     )
-    planner = Planner(s, opts)
     try:
-        return planner.run()
+        planner = Planner(s, opts)
+        try:
+            return planner.run()
+        finally:
+            planner.store.close()
     finally:
-        planner.store.close()
+        logger.close()

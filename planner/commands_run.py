@@ -26,6 +26,7 @@ from planner.commands_offline import agent_table
 from planner.errors import GphtError
 from planner.processes import ProcessGroup, free_udp_ports, gpht_command, wait_for_line
 from planner.record import AgentRecord, RunRecord
+from planner.rerun_log import RUN_FILE, WorldLogger, merge_recordings, recording_files
 from planner.restore import rebuild
 from planner.scenario import Scenario, field_of, homes, initial_plans, load
 from planner.store import Store
@@ -45,6 +46,11 @@ def add_parser(sub) -> None:
     p.add_argument("--latency", type=float, default=0.0, metavar="MS",
                    help="stub: delay per packet and direction")
     p.add_argument("--timeout", type=float, default=600.0, help="wall seconds for the run")
+    p.add_argument("--rerun", choices=("on", "off"), default="on",
+                   help="record every planner to Rerun (runs/ID/agent-I.rrd, merged into "
+                        "run.rrd); default on")
+    p.add_argument("--rerun-connect", metavar="URL",
+                   help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     p.set_defaults(func=cmd_run)
 
 
@@ -89,6 +95,12 @@ def cmd_run(args) -> int:
             wait_for_line(stub, stub_log, "stub ready", 30.0)
         except RuntimeError as exc:
             raise GphtError(f"stub did not start: {exc}") from None
+        rerun_args: list[object] = []
+        if args.rerun == "on":
+            record_world(s, out, run_id, args.rerun_connect)
+            rerun_args = ["--rerun", out]
+            if args.rerun_connect:
+                rerun_args += ["--rerun-connect", args.rerun_connect]
         planners = []
         for i in range(1, n + 1):
             peers = ",".join(f"127.0.0.1:{peer_ports[j - 1]}" for j in range(1, n + 1) if j != i)
@@ -96,7 +108,7 @@ def cmd_run(args) -> int:
                 "plan", "--config", s.path, "--agent", i,
                 "--connect", f"udpout:127.0.0.1:{vehicle_ports[i - 1]}",
                 "--listen", f"127.0.0.1:{peer_ports[i - 1]}", "--peers", peers,
-                "--out", out, "--run-id", run_id)
+                "--out", out, "--run-id", run_id, *rerun_args)
             planners.append(group.start(argv, out / f"agent-{i}.log"))
         console.print(f"run {run_id}: {n} vehicles ({args.personality}, speedup "
                       f"{args.speedup:g}) in {out}")
@@ -131,6 +143,8 @@ def cmd_run(args) -> int:
     summary = {"team": team, "agents": per_agent}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     figures.run_figures(rec, out)
+    if args.rerun == "on":
+        merge_recordings(recording_files(out), out / RUN_FILE, run_id)
     console.print(agent_table(rec, f"run {run_id}: {s.scenario['name']}"))
     console.print(run_table(per_agent, team))
     console.print(f"wall time {wall:.1f} s; wrote {out / 'summary.json'}, figures, "
@@ -138,6 +152,17 @@ def cmd_run(args) -> int:
     for f in failures:
         console.print(f"[red]{f}[/red]")
     return 1 if failures else 0
+
+
+def record_world(s: Scenario, out: Path, run_id: str, connect: str | None) -> None:
+    """The run's static part: what the planners never see (the true field)."""
+    cfg = AgentConfig.from_scenario(s, 1)
+    agents = list(range(1, s.scenario["agents"] + 1))
+    with WorldLogger.open(out, run_id, agents=agents, connect=connect) as world:
+        world.log_config(name=s.scenario["name"], method=s.scenario["method"],
+                         seed=s.scenario["seed"], threshold=cfg.threshold,
+                         grid_shape=cfg.grid_shape, extent=cfg.extent, agents=len(agents))
+        world.log_truth(field_of(s)(s.test_points()))
 
 
 def score(s: Scenario, out: Path) -> tuple[RunRecord, list[dict[str, float]], list[float]]:

@@ -27,6 +27,7 @@ import numpy as np
 from planner.agent import AgentConfig, AgentState, new_agent, step
 from planner.errors import GphtError
 from planner.peers import PeerLink
+from planner.rerun_log import AgentLogger
 from planner.restore import rebuild
 from planner.scenario import Scenario, field_of, homes, initial_plans
 from planner.sharing import Measurement, PeerMessage
@@ -73,7 +74,7 @@ class PlanOptions:
     peer_key: bytes | None = None
     run_id: str = "local"
     heartbeat_timeout: float = 15.0
-    rerun: object | None = None  # an AgentLogger, or None
+    rerun: AgentLogger | None = None  # Rerun recording, or None when it is off
 
 
 @dataclass
@@ -318,6 +319,7 @@ class Planner:
             self.store.add_plan(st.step, f"relocated {result.moved}", st.plan)
         if self.options.rerun is not None:
             self.options.rerun.log_step(st, result, sim_time, self.metrics())
+            self.options.rerun.flush()  # a killed planner keeps every step it stored
         if result.plan_changed and not self.done:
             self.upload(f"relocated {result.moved}", since)
 
@@ -380,6 +382,8 @@ class Planner:
     def fly(self) -> None:
         v = self.vehicle
         assert v is not None
+        if self.options.rerun is not None:
+            self.options.rerun.log_start(self.state)
         self.start_flying("initial" if self.state.step == 0 else "resume")
         while not self.done:
             for ev in v.poll(0.05):

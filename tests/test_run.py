@@ -80,6 +80,16 @@ def test_run_agrees_with_the_offline_sim(parity_config, tmp_path, personality):
     assert len(list(out.glob("fig*.png"))) == 5
     assert "team" in r.stdout and "latency_p50_ms" in r.stdout
 
+    # Every planner recorded to Rerun; replaying the run folder from those files alone
+    # re-runs each GP, matches every logged estimate and gives back the run's figures.
+    assert (out / "run.rrd").exists() and (out / "world.rrd").exists()
+    rp = gpht("replay", out, "--out", tmp_path / "replay")
+    assert rp.returncode == 0, rp.stdout + rp.stderr
+    replayed = json.loads((tmp_path / "replay" / "summary.json").read_text())
+    assert replayed["rmse"] == pytest.approx(summary["team"]["rmse"], rel=1e-9)
+    assert replayed["inside_count"] == summary["team"]["inside_count"]
+    assert replayed["uploads"] == summary["team"]["uploads"]
+
 
 def assert_failed_cleanly(r, store: Path, words: str):
     assert r.returncode != 0
