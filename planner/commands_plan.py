@@ -10,6 +10,7 @@ from planner.fly import Planner, PlanOptions
 from planner.peers import parse_endpoint
 from planner.rerun_log import add_rerun_flags, logger_from_args
 from planner.scenario import load
+from vehicle_io.signing import read_key
 
 
 def add_parser(sub) -> None:
@@ -26,6 +27,11 @@ def add_parser(sub) -> None:
     p.add_argument("--run-id", default="local", help="run id (shared by a run's planners)")
     p.add_argument("--heartbeat-timeout", type=float, default=15.0,
                    help="seconds to wait for the vehicle's first HEARTBEAT")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing key file (64 hex characters); sign everything "
+                        "sent and accept only signed messages from the vehicle")
+    p.add_argument("--peer-key", metavar="FILE",
+                   help="key file (64 hex characters) authenticating peer messages (HMAC)")
     add_rerun_flags(p)
     p.set_defaults(func=cmd_plan)
 
@@ -40,6 +46,9 @@ def _endpoint(flag: str, text: str) -> tuple[str, int]:
 def cmd_plan(args) -> int:
     s = load(args.config)
     peers = tuple(_endpoint("--peers", p) for p in args.peers.split(",") if p.strip())
+    for path in (args.signing_key, args.peer_key):
+        if path:
+            read_key(path)  # a bad key file fails here, before anything is written
     if not 1 <= args.agent <= s.scenario["agents"]:
         raise GphtError(f"--agent: must be 1..{s.scenario['agents']}, got {args.agent}")
     logger = logger_from_args(args, args.run_id, AgentConfig.from_scenario(s, args.agent),
@@ -50,6 +59,8 @@ def cmd_plan(args) -> int:
         listen=_endpoint("--listen", args.listen) if args.listen else None, peers=peers,
         run_id=args.run_id, heartbeat_timeout=args.heartbeat_timeout,
         rerun=logger if logger.enabled else None,
+        signing_key=read_key(args.signing_key) if args.signing_key else None,
+        peer_key=read_key(args.peer_key) if args.peer_key else None,
     )
     try:
         planner = Planner(s, opts)

@@ -30,6 +30,7 @@ from planner.rerun_log import RUN_FILE, WorldLogger, merge_recordings, recording
 from planner.restore import rebuild
 from planner.scenario import Scenario, field_of, homes, initial_plans, load
 from planner.store import Store
+from vehicle_io.signing import read_key
 
 RUN_KEYS = ("rmse", "l2_error", "inside_count", "inside_intensity", "uploads",
             "mission_time_s", "latency_p50_ms", "latency_p99_ms")
@@ -46,6 +47,10 @@ def add_parser(sub) -> None:
     p.add_argument("--latency", type=float, default=0.0, metavar="MS",
                    help="stub: delay per packet and direction")
     p.add_argument("--timeout", type=float, default=600.0, help="wall seconds for the run")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing key file for the stub and every planner")
+    p.add_argument("--peer-key", metavar="FILE",
+                   help="key file authenticating the planners' peer messages")
     p.add_argument("--rerun", choices=("on", "off"), default="on",
                    help="record every planner to Rerun (runs/ID/agent-I.rrd, merged into "
                         "run.rrd); default on")
@@ -75,6 +80,12 @@ def own_count(path: Path, agent: int) -> int:
 def cmd_run(args) -> int:
     s = load(args.config)
     n = s.scenario["agents"]
+    key_args: list[object] = []
+    for flag, path in (("--signing-key", args.signing_key), ("--peer-key", args.peer_key)):
+        if path:
+            read_key(path)  # a bad key file fails here, before any process starts
+            key_args += [flag, path]
+    stub_keys = key_args[:2] if args.signing_key else []
     run_id = new_run_id()
     out: Path = args.out or Path("runs") / run_id
     out.mkdir(parents=True, exist_ok=True)
@@ -89,7 +100,7 @@ def cmd_run(args) -> int:
         stub = group.start(gpht_command(
             "stub", "--config", s.path, "--vehicles", n, "--port", vehicle_ports[0],
             "--speedup", args.speedup, "--personality", args.personality,
-            "--loss", args.loss, "--latency", args.latency,
+            "--loss", args.loss, "--latency", args.latency, *stub_keys,
             "--truth-log", out / "truth.jsonl"), stub_log)
         try:
             wait_for_line(stub, stub_log, "stub ready", 30.0)
@@ -108,7 +119,7 @@ def cmd_run(args) -> int:
                 "plan", "--config", s.path, "--agent", i,
                 "--connect", f"udpout:127.0.0.1:{vehicle_ports[i - 1]}",
                 "--listen", f"127.0.0.1:{peer_ports[i - 1]}", "--peers", peers,
-                "--out", out, "--run-id", run_id, *rerun_args)
+                "--out", out, "--run-id", run_id, *rerun_args, *key_args)
             planners.append(group.start(argv, out / f"agent-{i}.log"))
         console.print(f"run {run_id}: {n} vehicles ({args.personality}, speedup "
                       f"{args.speedup:g}) in {out}")

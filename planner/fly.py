@@ -61,6 +61,17 @@ def bounded(plan: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.clip(pts, lo, hi)
 
 
+def plausible(value: float, bounds: tuple[float, float] | None) -> bool:
+    """A finite reading, and not far outside the field's stated bounds (more than one
+    bounds' width beyond them): anything else is a sensor fault, not the field."""
+    if not math.isfinite(value):
+        return False
+    if bounds is None:
+        return True
+    lo, hi = bounds
+    return lo - (hi - lo) <= value <= hi + (hi - lo)
+
+
 @dataclass(frozen=True)
 class PlanOptions:
     """How to reach the vehicle and the peers, and where to write."""
@@ -72,6 +83,7 @@ class PlanOptions:
     listen: tuple[str, int] | None = None
     peers: tuple[tuple[str, int], ...] = ()
     peer_key: bytes | None = None
+    signing_key: bytes | None = None
     run_id: str = "local"
     heartbeat_timeout: float = 15.0
     rerun: AgentLogger | None = None  # Rerun recording, or None when it is off
@@ -249,18 +261,6 @@ class Planner:
             return float(x), float(y), r.value
         return float(planned[0]), float(planned[1]), r.value
 
-    def plausible(self, value: float) -> bool:
-        """A finite reading, and not far outside the field's stated bounds (more than one
-        bounds' width beyond them): a sensor fault, not the field."""
-        if not math.isfinite(value):
-            return False
-        bounds = self.scenario.field["bounds"]
-        if bounds is None:
-            return True
-        lo, hi = bounds
-        span = hi - lo
-        return lo - span <= value <= hi + span
-
     def on_reached(self, ev: Reached) -> None:
         """A measurement point reached: read, step, and upload if the plan changed.
 
@@ -289,7 +289,7 @@ class Planner:
             st.plan = st.plan[[slot, *range(slot), *range(slot + 1, len(st.plan))]]
             self.store.add_plan(st.step, "reached out of order", st.plan)
         x, y, value = seen
-        if not self.plausible(value):
+        if not plausible(value, self.scenario.field["bounds"]):
             self.event("bad-reading", f"reading {value} at measurement {st.step} "
                                       "kept out of the GP")
             value = math.nan
@@ -335,7 +335,8 @@ class Planner:
         try:
             self.vehicle = Vehicle.connect(
                 o.connect, target_system=o.system_id or o.agent, timeout=o.heartbeat_timeout,
-                sensor_name=s.vehicle["sensor_name"] if self.virtual_field is None else None)
+                sensor_name=s.vehicle["sensor_name"] if self.virtual_field is None else None,
+                signing_key=o.signing_key)
             self.store.set_meta(status="flying", autopilot=self.vehicle.autopilot.name)
             if not self.done:
                 self.fly()

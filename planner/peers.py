@@ -4,8 +4,10 @@ A `PeerMessage` is encoded as a small JSON header (sender, step, position, the
 measurements in `data` mode) followed by the raw float64 mean grid in `average` mode.
 Encoded messages larger than one datagram are cut into numbered chunks and put back
 together by the receiver; a message missing a chunk is dropped after a while, as a
-radio would lose it. With a key, each datagram carries an HMAC-SHA256 tag, and a
-datagram whose tag does not verify is dropped and counted.
+radio would lose it. With a key, each datagram carries an HMAC-SHA256 tag over all of
+it, send time included: a datagram whose tag does not verify is dropped and counted,
+and so is a genuine one replayed later (older than MAX_AGE_S, or of an earlier step
+than one already received from that sender).
 
 Sending never blocks and receiving never waits: a planner must never stall on a peer.
 The range gate and de-duplication are the receiver's agent step's job
@@ -28,9 +30,10 @@ from planner.sharing import Measurement, PeerMessage
 
 MAGIC = b"GPHT"
 CHUNK = 60_000
-HEADER = struct.Struct("!4sIIHH")  # magic, sender, step, chunk index, chunk count
+HEADER = struct.Struct("!4sIIHHd")  # magic, sender, step, chunk, chunk count, send time
 TAG = 32
 STALE_S = 5.0
+MAX_AGE_S = 30.0  # an authenticated datagram older than this (wall clock) is a replay
 
 
 def encode(msg: PeerMessage) -> bytes:
@@ -68,6 +71,8 @@ class PeerLink:
     key: bytes | None = None
     sock: socket.socket = field(init=False)
     dropped: int = 0  # datagrams that failed to parse or authenticate
+    replayed: int = 0  # authentic datagrams refused as replays
+    _latest: dict[int, int] = field(default_factory=dict)  # newest step per sender
     _partial: dict[tuple[int, int], tuple[float, dict[int, bytes], int]] = field(
         default_factory=dict)
 
@@ -86,7 +91,7 @@ class PeerLink:
         data = encode(msg)
         chunks = [data[i : i + CHUNK] for i in range(0, len(data), CHUNK)] or [b""]
         for i, part in enumerate(chunks):
-            dgram = HEADER.pack(MAGIC, msg.sender, msg.step, i, len(chunks)) + part
+            dgram = HEADER.pack(MAGIC, msg.sender, msg.step, i, len(chunks), time.time()) + part
             dgram += self._tag(dgram)
             for peer in self.peers:
                 try:
@@ -122,9 +127,15 @@ class PeerLink:
         if len(dgram) < HEADER.size:
             self.dropped += 1
             return None
-        magic, sender, step, index, count = HEADER.unpack_from(dgram)
+        magic, sender, step, index, count, sent = HEADER.unpack_from(dgram)
         if magic != MAGIC or count == 0 or index >= count:
             self.dropped += 1
+            return None
+        if self.key and (abs(time.time() - sent) > MAX_AGE_S
+                         or step < self._latest.get(sender, -1)):
+            # Replayed: the tag is genuine, but the message is old or behind one we
+            # already have from that sender (steps only grow).
+            self.replayed += 1
             return None
         key = (sender, step)
         _, parts, _ = self._partial.setdefault(key, (now, {}, count))
@@ -140,6 +151,7 @@ class PeerLink:
         if msg.sender != sender or msg.step != step:
             self.dropped += 1
             return None
+        self._latest[sender] = max(step, self._latest.get(sender, -1))
         return msg
 
 
