@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from planner import safe
 from planner.agent import AgentConfig, AgentState, new_agent, step
 from planner.errors import GphtError
 from planner.peers import PeerLink
@@ -164,7 +165,10 @@ class Planner:
         UPLOAD_ATTEMPTS times. An error ACK (the vehicle refuses the mission) is final."""
         v = self.vehicle
         assert v is not None
-        items = v.waypoint_mission(self.mission_points(self.state.plan),
+        # The route's via-points (method `safe`) come first; they are flown, not measured:
+        # a reached via-point is not in the plan, so `on_reached` passes it by.
+        points, _ = safe.mission(self.state)
+        items = v.waypoint_mission(self.mission_points(points),
                                    self.scenario.vehicle["acceptance_m"])
         version = self.store.latest_plan()[0]
         record = lambda outcome, latency=None: self.store.add_upload(  # noqa: E731
@@ -188,7 +192,7 @@ class Planner:
                     raise GphtError(f"mission upload failed {attempt} times: {exc}") from None
         accepted = time.monotonic()
         latency = None if since is None else (accepted - since) * 1e3
-        self.uploads.append(Upload(accepted, self.state.step, self.state.plan.copy()))
+        self.uploads.append(Upload(accepted, self.state.step, points.copy()))
         record(outcome, latency)
         if latency is not None:
             self.latencies_ms.append(latency)

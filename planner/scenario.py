@@ -151,7 +151,7 @@ SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
         "r_max": (_num(0, strict_lo=True), 0.15),
         "sensitivity": (_num(0, 1), 1.0),
         "max_tries": (_int(1, 10_000), 50),
-        "kappa": (_num(0), 2.0),
+        "kappa": (_num(0), 0.75),
     },
     "sharing": {
         "mode": (_choice(SHARING_MODES), "data"),
