@@ -106,6 +106,7 @@ class SimVehicle:
         self.truth = truth
         self.rng = random.Random(1000 + sysid)
         self.epoch_us = epoch_us if epoch_us is not None else int(time.time() * 1e6)
+        self.boot_t = 0.0  # simulated time of the last (re)boot: time_boot_ms counts from it
         self.checker = ItemChecker(geo, cfg.fence_margin_m, cfg.max_alt_m)
         self.missions = MissionServer(
             self.mav, vehicle, self.checker, self._home_item, self.send_mission_current,
@@ -145,7 +146,7 @@ class SimVehicle:
         return self.v.t >= self.cfg.gps_delay_s
 
     def time_boot_ms(self) -> int:
-        return int(self.v.t * 1000) & 0xFFFFFFFF
+        return int((self.v.t - self.boot_t) * 1000) & 0xFFFFFFFF
 
     def domain_xy(self) -> tuple[float, float]:
         x, y = self.geo.from_enu(self.v.pos[0], self.v.pos[1])
@@ -368,6 +369,7 @@ class SimVehicle:
             mavlink.MAV_CMD_GET_HOME_POSITION: self._cmd_home,
             mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_interval,
             mavlink.MAV_CMD_DO_CHANGE_SPEED: self._cmd_speed,
+            mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: self._cmd_reboot,
         }.get(cmd)
         if handler is None:
             self._ack(m, cmd, UNSUPPORTED)
@@ -382,6 +384,19 @@ class SimVehicle:
         self._ack(m, cmd, result)
         if after:
             after()  # messages that answer a request follow their ACK
+
+    def _cmd_reboot(self, p, _pos):
+        """param1 = 1: restart the autopilot. Its boot clock starts again from zero,
+        which is how a ground station tells a reboot from a glitch."""
+        if _int(p[0]) != 1:
+            return UNSUPPORTED
+
+        def restart() -> None:
+            self.boot_t = self.v.t
+            self.v.reboot()
+            self.text("Rebooting")
+
+        return ACCEPTED, restart
 
     def _cmd_arm(self, p, _pos) -> int:
         force = _int(p[1]) == FORCE_ARM

@@ -165,6 +165,15 @@ class Vehicle:
             self._enter_item()
         return True
 
+    def reboot(self) -> None:
+        """An autopilot restart in the air: the mission in memory is gone and the
+        vehicle holds where it is (the simulator keeps it flying, so a planner can be
+        tested on taking it up again)."""
+        self.mission = []
+        self.current = self.personality.first_seq
+        self.mission_started = self.mission_done = False
+        self.set_mode(pm.LOITER)
+
     def replace_mission(self, items: list[MissionItem]) -> None:
         """A new mission; in AUTO the vehicle keeps flying. ArduPilot keeps the current
         index (clamped to the new list), PX4 restarts the new mission from its start."""

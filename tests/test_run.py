@@ -190,3 +190,36 @@ def test_ctrl_c_stops_every_process_and_leaves_a_readable_folder(parity_config, 
         db = sqlite3.connect(out / f"agent-{i}.sqlite")
         assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
         assert db.execute("SELECT COUNT(*) FROM measurements").fetchone()[0] >= 1
+
+
+@pytest.mark.timeout(300)
+def test_run_signed_with_authenticated_peers(tmp_path):
+    """`gpht run --signing-key --peer-key`: the stub and every planner sign their MAVLink,
+    the planners authenticate their peer messages, and the run completes with sharing."""
+    cfg = tmp_path / "shared.toml"
+    cfg.write_text(PARITY.replace('mode = "none"', 'mode = "data"\nR_c = 0.5'))
+    key, peer_key = tmp_path / "mav.hex", tmp_path / "peer.hex"
+    key.write_text(bytes(range(32)).hex() + "\n")
+    peer_key.write_text(bytes(range(100, 132)).hex())
+    out = tmp_path / "run"
+    r = gpht("run", "--config", cfg, "--speedup", 100, "--out", out, "--rerun", "off",
+             "--signing-key", key, "--peer-key", peer_key)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "signed" in (out / "stub.log").read_text()
+    assert key.read_text().strip() not in r.stdout + (out / "stub.log").read_text()
+    peers_seen = 0
+    for i in (1, 2):
+        db = sqlite3.connect(out / f"agent-{i}.sqlite")
+        other = db.execute("SELECT COUNT(*) FROM measurements WHERE origin != ?", (i,))
+        peers_seen += other.fetchone()[0]
+    assert peers_seen > 0  # authenticated peer measurements were applied
+
+
+def test_bad_key_file_is_one_line_exit_2(parity_config, tmp_path):
+    bad = tmp_path / "bad.hex"
+    bad.write_text("not a key")
+    for cmd in (["run", "--config", parity_config], ["plan", "--config", parity_config,
+                                                     "--agent", 1, "--connect", "udpout:x:1"]):
+        r = gpht(*cmd, "--signing-key", bad, "--out", tmp_path / "o")
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert "not a key" not in r.stderr
