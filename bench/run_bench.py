@@ -43,6 +43,8 @@ def _gpht_run(out: Path) -> tuple[int, str, float]:
 
 
 def run() -> None:
+    # Latency is mostly scheduling: say how busy the machine was when the run started.
+    load = f"load {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
     with tempfile.TemporaryDirectory(prefix="gpht-bench-run-") as tmp:
         out = Path(tmp) / "run"
         status, output, wall = _gpht_run(out)
@@ -53,7 +55,7 @@ def run() -> None:
             return
         team = json.loads(summary.read_text())["team"]
     p50, p99 = team["latency_p50_ms"], team["latency_p99_ms"]
-    uploads = f"{team['uploads']:.0f} uploads, 4 vehicles, default speedup"
+    uploads = f"{team['uploads']:.0f} uploads, 4 vehicles, default speedup, {load}"
     line(f"decision latency p50 (target < {P50_MS:g} ms)", f"{p50:.1f} ms", uploads,
          math.isfinite(p50) and p50 < P50_MS)  # fmt: skip
     line(f"decision latency p99 (target < {P99_MS:g} ms)", f"{p99:.1f} ms", uploads,
