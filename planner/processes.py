@@ -17,6 +17,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 
+def _die_with_parent() -> None:
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 def gpht_command(*args: object) -> list[str]:
     """The argv that runs `gpht ARGS` with this interpreter."""
     return [sys.executable, "-m", "planner.cli", *map(str, args)]

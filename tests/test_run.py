@@ -155,16 +155,17 @@ def alive(pid: int) -> bool:
 
 @pytest.mark.timeout(120)
 def test_ctrl_c_stops_every_process_and_leaves_a_readable_folder(parity_config, tmp_path):
+    import os
     import signal
     import time
 
     out = tmp_path / "run"
+    kids: list[int] = []
     p = subprocess.Popen([*GPHT, "run", "--config", str(parity_config), "--speedup", "20",
                           "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                          text=True)
     try:
         deadline = time.monotonic() + 60
-        kids: list[int] = []
         while time.monotonic() < deadline:
             kids = children_of(p.pid)
             db = out / "agent-1.sqlite"
@@ -182,6 +183,10 @@ def test_ctrl_c_stops_every_process_and_leaves_a_readable_folder(parity_config, 
     finally:
         if p.poll() is None:
             p.kill()
+            p.wait()
+        for k in kids:  # whatever happened above, leave nothing running
+            if alive(k):
+                os.kill(k, signal.SIGKILL)
     assert p.returncode == 130
     assert "interrupted" in output and "Traceback" not in output
     time.sleep(0.5)

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -19,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from planner.scenario import load
+from sim_stub.testing import free_udp_base
 from vehicle_io.autopilot import ARDUPILOT, PX4
 from vehicle_io.client import Vehicle
 from vehicle_io.errors import (
@@ -39,33 +39,13 @@ SPEEDUP = 20.0
 ALT = 20.0
 
 
-def _free_udp_base(n: int) -> int:
-    for _ in range(100):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            probe.bind(("127.0.0.1", 0))
-            base = probe.getsockname()[1]
-        socks: list[socket.socket] = []
-        try:
-            for i in range(n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free UDP port range on 127.0.0.1")
-
-
 class Stub:
     """A `gpht stub` subprocess; waits for its "stub ready" line."""
 
     lines: list[str]
 
     def __init__(self, personality: str, *extra: str) -> None:
-        self.port = _free_udp_base(VEHICLES)
+        self.port = free_udp_base(VEHICLES)
         # `python -m sim_stub` is `gpht stub` without the rest of the CLI
         cmd = [sys.executable, "-m", "sim_stub", "--vehicles", str(VEHICLES),
                "--port", str(self.port), "--speedup", str(SPEEDUP), "--config", str(CONFIG),

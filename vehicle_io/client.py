@@ -57,6 +57,9 @@ from .telemetry import DEFAULT_RATES_HZ, Event, Telemetry
 from .transaction import Transaction
 
 NAN = math.nan
+# Re-sends of an unacknowledged command. MAVSDK uses 3; at 20% loss each way a command
+# then fails 1.7% of the time, so one lost ACK in a long flight is near certain.
+COMMAND_RETRIES = 6
 
 
 class Vehicle:
@@ -187,7 +190,7 @@ class Vehicle:
     # --- commands ------------------------------------------------------------------------
     def command(self, command: int, *params: float, use_int: bool = False,
                 frame: int = mavlink.MAV_FRAME_GLOBAL, timeout: float = 1.0,
-                retries: int = 3) -> Any:  # fmt: skip
+                retries: int = COMMAND_RETRIES) -> Any:  # fmt: skip
         """Send a MAV_CMD (COMMAND_LONG, or COMMAND_INT with `use_int`) and wait for its
         ACCEPTED COMMAND_ACK (returned). Raises `CommandError` otherwise."""
         tx = CommandTx(self.link, self.target_system, self.target_component, command, params,
