@@ -24,14 +24,23 @@ from planner import figures, metrics
 from planner.agent import AgentConfig
 from planner.commands_offline import agent_table
 from planner.errors import GphtError
+from planner.exposure import trajectory
 from planner.processes import ProcessGroup, free_udp_ports, gpht_command, wait_for_line
 from planner.record import AgentRecord, RunRecord
-from planner.rerun_log import RUN_FILE, WorldLogger, merge_recordings, recording_files
+from planner.rerun_log import (
+    RUN_FILE,
+    WorldLogger,
+    log_scores,
+    merge_recordings,
+    recording_files,
+)
 from planner.restore import rebuild
 from planner.scenario import Scenario, field_of, homes, initial_plans, load
 from planner.store import Store
+from vehicle_io.geodesy import GeoFrame
 from vehicle_io.signing import read_key
 
+SCORES_FILE = "scores.rrd"
 RUN_KEYS = ("rmse", "l2_error", "inside_count", "inside_intensity", "uploads",
             "mission_time_s", "latency_p50_ms", "latency_p99_ms")
 
@@ -155,7 +164,10 @@ def cmd_run(args) -> int:
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     figures.run_figures(rec, out)
     if args.rerun == "on":
-        merge_recordings(recording_files(out), out / RUN_FILE, run_id)
+        log_scores(out / SCORES_FILE, run_id, {r.agent: {"rmse": list(r.rmse),
+                                                         "l2_error": list(r.l2)}
+                                               for r in rec.agents})
+        merge_recordings([*recording_files(out), out / SCORES_FILE], out / RUN_FILE, run_id)
     console.print(agent_table(rec, f"run {run_id}: {s.scenario['name']}"))
     console.print(run_table(per_agent, team))
     console.print(f"wall time {wall:.1f} s; wrote {out / 'summary.json'}, figures, "
@@ -163,6 +175,34 @@ def cmd_run(args) -> int:
     for f in failures:
         console.print(f"[red]{f}[/red]")
     return 1 if failures else 0
+
+
+def flown_tracks(path: Path) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Each vehicle's true track (t, x, y) from the stub's truth log, airborne and up to
+    its last reached mission item (the mission, as the offline sim counts it; not the
+    flight home). The stub integrates its real motion, so exposure is measured on what
+    was flown, not on straight legs."""
+    rows: dict[int, list[tuple[float, float, float]]] = {}
+    last_reached: dict[int, float] = {}
+    if not path.exists():
+        return {}
+    with open(path) as f:
+        for line in f:
+            try:
+                d = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a line cut by the stub's exit
+            sysid = int(d.get("sysid", 0))
+            if d.get("event") == "reached":
+                last_reached[sysid] = float(d["t"])
+            elif "x" in d and d.get("alt", 0.0) > 0.5:
+                rows.setdefault(sysid, []).append((d["t"], d["x"], d["y"]))
+    tracks = {}
+    for k, v in rows.items():
+        t, x, y = (np.array(c) for c in zip(*v, strict=True))
+        keep = t <= last_reached.get(k, np.inf)
+        tracks[k] = (t[keep], x[keep], y[keep])
+    return tracks
 
 
 def record_world(s: Scenario, out: Path, run_id: str, connect: str | None) -> None:
@@ -182,6 +222,8 @@ def score(s: Scenario, out: Path) -> tuple[RunRecord, list[dict[str, float]], li
     g = field_of(s)
     truth = g(s.test_points())
     plans0, homes0 = initial_plans(s), homes(s)
+    tracks = flown_tracks(out / "truth.jsonl")
+    metres = GeoFrame.from_scenario(s).metres_per_unit
     records, per_agent, latencies = [], [], []
     for i in range(1, s.scenario["agents"] + 1):
         path = out / f"agent-{i}.sqlite"
@@ -213,7 +255,11 @@ def score(s: Scenario, out: Path) -> tuple[RunRecord, list[dict[str, float]], li
         )
         records.append(rec)
         count, intensity = metrics.inside(values, cfg.threshold)
+        t, x, y = tracks.get(i, (np.zeros(0), np.zeros(0), np.zeros(0)))
+        exp = trajectory(g, t, x, y, cfg.threshold, metres)
         per_agent.append({
+            "path_exposure": exp.path_exposure, "time_above_s": exp.time_above_s,
+            "distance": exp.distance,
             "agent": i,
             "rmse": float(rmse[-1]) if rmse else math.nan,
             "l2_error": float(l2[-1]) if l2 else math.nan,
@@ -249,7 +295,8 @@ def team_summary(per_agent: list[dict[str, float]], latencies: list[float]) -> d
     team: dict[str, float] = {}
     for k in ("rmse", "l2_error"):
         team[k] = float(np.mean([a[k] for a in per_agent]))
-    for k in ("inside_count", "inside_intensity", "uploads", "measurements"):
+    for k in ("inside_count", "inside_intensity", "uploads", "measurements", "path_exposure",
+              "time_above_s", "distance"):
         team[k] = float(np.sum([a[k] for a in per_agent]))
     team["mission_time_s"] = float(np.max([a["mission_time_s"] for a in per_agent]))
     for k, q in (("latency_p50_ms", 50), ("latency_p99_ms", 99)):

@@ -317,6 +317,11 @@ class Planner:
             self.store.add_prior(st.prior_grid, result.step)
         if result.peers:
             self.event("peers", f"met {', '.join(map(str, result.peers))}")
+        if result.reordered:
+            self.event("reorder", f"visiting order of {len(st.plan)} points shortened")
+        if result.route:
+            self.event("route", f"leg to the next point routed round the unsafe set by "
+                                f"{result.route} via-points")
         if self.peer_link is not None:
             self.peer_link.send(result.outbox)
         if result.plan_changed:

@@ -555,6 +555,26 @@ def merge_recordings(files: list[Path], out_path: Path, run_id: str,
     return out_path
 
 
+def log_scores(path: Path, run_id: str, scores: dict[int, dict[str, list[float]]]) -> Path:
+    """The truth-based metrics of a flown run (`gpht run` computes them after the fact,
+    since planners never see the truth), per agent and step, as /metrics/I/NAME in a
+    file of the run's recording."""
+    import rerun as rr
+
+    rec = _open_stream(Path(path), run_id, sorted(scores), None, False)
+    for agent, series in scores.items():
+        for name, values in series.items():
+            entity = f"/metrics/{agent}/{name}"
+            rec.log(entity, rr.SeriesLines(names=[f"{name} {agent}"], colors=[color(agent)]),
+                    static=True)
+            for k, v in enumerate(values):
+                rec.set_time("step", sequence=k)
+                rec.log(entity, rr.Scalars([float(v)]))
+    rec.flush()
+    rec.disconnect()
+    return Path(path)
+
+
 class FleetRecorder:
     """Records an in-process fleet (the offline simulator) the way a run's processes do:
     `world.rrd` from the driver that knows the truth, and one file per agent."""

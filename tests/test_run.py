@@ -47,8 +47,11 @@ def gpht(*args, timeout=240):
 
 
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("personality", ["ardupilot", "px4"])
-def test_run_agrees_with_the_offline_sim(parity_config, tmp_path, personality):
+@pytest.mark.parametrize("personality, method", [("ardupilot", "gpht"), ("px4", "gpht"),
+                                                 ("ardupilot", "safe")])
+def test_run_agrees_with_the_offline_sim(parity_config, tmp_path, personality, method):
+    parity_config.write_text(parity_config.read_text().replace(
+        'name = "parity"', f'name = "parity"\nmethod = "{method}"'))
     out = tmp_path / "run"
     r = gpht("run", "--config", parity_config, "--speedup", 100, "--out", out,
              "--personality", personality)
@@ -56,7 +59,8 @@ def test_run_agrees_with_the_offline_sim(parity_config, tmp_path, personality):
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary) == {"team", "agents"} and len(summary["agents"]) == 2
     for key in ("rmse", "l2_error", "inside_count", "inside_intensity", "uploads",
-                "mission_time_s", "latency_p50_ms", "latency_p99_ms"):
+                "mission_time_s", "latency_p50_ms", "latency_p99_ms", "path_exposure",
+                "time_above_s", "distance"):
         assert key in summary["team"]
         assert all(key in a for a in summary["agents"])
 
@@ -66,6 +70,8 @@ def test_run_agrees_with_the_offline_sim(parity_config, tmp_path, personality):
         assert a["rmse"] == pytest.approx(s_agent.rmse[-1], rel=0.10)
         assert abs(a["inside_count"] - int(np.sum(s_agent.values > 1.0))) <= 2
         assert a["uploads"] >= 1 and a["mission_time_s"] > 0
+        # Exposure from the stub's own record of the flight, next to the sim's legs.
+        assert a["distance"] == pytest.approx(s_agent.extra["distance"], rel=0.25)
 
     for i in (1, 2):
         plan = read_plan(out / f"agent-{i}.plan")
@@ -80,6 +86,10 @@ def test_run_agrees_with_the_offline_sim(parity_config, tmp_path, personality):
     assert len(list(out.glob("fig*.png"))) == 5
     assert "team" in r.stdout and "latency_p50_ms" in r.stdout
 
+    if method == "safe":
+        kinds = {k for i in (1, 2) for (k,) in sqlite3.connect(out / f"agent-{i}.sqlite")
+                 .execute("SELECT kind FROM events")}
+        assert "reorder" in kinds
     # Every planner recorded to Rerun; replaying the run folder from those files alone
     # re-runs each GP, matches every logged estimate and gives back the run's figures.
     assert (out / "run.rrd").exists() and (out / "world.rrd").exists()
