@@ -163,10 +163,9 @@ def _waiting(v: Vehicle) -> bool:
         return False
 
 
+@pytest.mark.parametrize("client", [KEY], ids=["signed"], indirect=True)
 def test_signed_client_takes_correctly_signed_messages(client):
     f, v, key = client
-    if key is None:
-        pytest.skip("the signing case only")
     tx = mavlink.MAVLink(None, 1, 1)
     enable_signing(tx, key, link_id=3)
     v.poll(0.05)
