@@ -47,7 +47,9 @@ COMMAND_ATTEMPTS = 5
 TRANSIENT_RESULTS = (mavlink.MAV_MISSION_OPERATION_CANCELLED, mavlink.MAV_MISSION_ERROR)
 LINK_TIMEOUT_S = 3.0  # no HEARTBEAT for this long: the link is down (MAVSDK uses 3 s)
 AHEAD_GRACE_S = 1.0  # how long the vehicle must be seen past our next point to act
-FRESH_MS = 200  # a reading and a position this close in vehicle time were taken together
+FRESH_MS = 50  # a reading and a position this close in vehicle time were taken together
+NEAR_M = 2.0  # a reading this close to the reached waypoint was taken there
+WINDOW_REFILL = 4  # top the mission up when this many planned points are left on board
 
 
 def bounded(plan: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -116,6 +118,7 @@ class Planner:
     link_down: float | None = None  # since when no heartbeat came (monotonic)
     ahead_since: float | None = None  # since when the vehicle is past our next point
     rebooted: bool = False
+    last_reached: tuple[int, float] | None = None  # (seq, receive time) of the newest
 
     def __post_init__(self) -> None:
         s, o = self.scenario, self.options
@@ -168,6 +171,12 @@ class Planner:
         # The route's via-points (method `safe`) come first; they are flown, not measured:
         # a reached via-point is not in the plan, so `on_reached` passes it by.
         points, _ = safe.mission(self.state)
+        window = self.scenario.vehicle["mission_window"]
+        if window:
+            # A window of the plan, topped up as the vehicle flies it (`watch_progress`):
+            # an upload costs a round trip per item, which on a slow or lossy link is
+            # what delays a relocation reaching the vehicle.
+            points = points[:window]
         items = v.waypoint_mission(self.mission_points(points),
                                    self.scenario.vehicle["acceptance_m"])
         version = self.store.latest_plan()[0]
@@ -197,9 +206,9 @@ class Planner:
         if latency is not None:
             self.latencies_ms.append(latency)
         self.set_current_first()
-        self.event("upload", f"{reason}: {len(self.state.plan)} waypoints from measurement "
-                             f"{self.state.step}, {outcome}" + (
-                                 "" if latency is None else f", {latency:.1f} ms"))
+        self.event("upload", f"{reason}: {len(points)} waypoints for {len(self.state.plan)} "
+                             f"planned points from measurement {self.state.step}, {outcome}"
+                             + ("" if latency is None else f", {latency:.1f} ms"))
 
     def holds(self, items: list) -> bool:
         """Whether the vehicle's mission is `items` (ArduPilot reports its own home as
@@ -246,27 +255,30 @@ class Planner:
     def observe(self, ev: Reached, planned: np.ndarray) -> tuple[float, float, float] | None:
         """(x, y, value) of the reading taken at a reached item, or None if it was lost.
 
-        The stub (like a sensor-carrying autopilot) sends the position and the reading
-        at the moment it reaches an item, then MISSION_ITEM_REACHED. On a lossy link
-        either may be lost, and the newest one received may then be a streamed one
-        from elsewhere. A reading older than the position by more than
-        `FRESH_MS` is such a stale one: the point stays in the plan to be flown again.
-        The position is the reported one when it is as fresh as the reading, else the
-        planned point, which the vehicle was within the acceptance radius of.
-        (With the virtual sensor the field is sampled at the planned point.)"""
+        The stub (like a sensor-carrying autopilot) sends the position and the reading,
+        stamped with the same vehicle time, at the moment it reaches an item, then
+        MISSION_ITEM_REACHED. On a lossy link either may be lost, and the newest ones
+        received are then streamed ones from elsewhere. So a reading counts only with a
+        position taken with it (within FRESH_MS of vehicle time) that lies at the
+        reached waypoint (within NEAR_M, or three acceptance radii); else the point
+        stays in the plan to be flown again. (With the virtual sensor the field is
+        sampled at the planned point.)"""
         if self.virtual_field is not None:
             x, y = float(planned[0]), float(planned[1])
             return x, y, float(self.virtual_field(np.array([x, y])))
         r, p = ev.reading, ev.position
-        if r is None or (p is not None and p.time_boot_ms - r.time_boot_ms > FRESH_MS):
+        if r is None or p is None or abs(p.time_boot_ms - r.time_boot_ms) > FRESH_MS:
             return None
-        if p is not None and abs(p.time_boot_ms - r.time_boot_ms) <= FRESH_MS:
-            x, y = self.frame.from_geodetic(p.lat, p.lon)
-            return float(x), float(y), r.value
-        return float(planned[0]), float(planned[1]), r.value
+        x, y = (float(c) for c in self.frame.from_geodetic(p.lat, p.lon))
+        near = max(NEAR_M, 3 * self.scenario.vehicle["acceptance_m"])
+        if np.hypot(x - planned[0], y - planned[1]) * self.frame.metres_per_unit > near:
+            return None
+        return x, y, r.value
 
     def on_reached(self, ev: Reached) -> None:
         """A measurement point reached: read, step, and upload if the plan changed.
+        (Every reached item, via-points included, also tells `watch_progress` where the
+        vehicle is in its mission.)
 
         Events are matched to plan points, not to positions in the plan, so an event
         that arrives late, twice, or after a lost one is never misread: a point no
@@ -274,6 +286,7 @@ class Planner:
         further down the plan means the ones before it were passed unseen (their
         events lost): it is measured now, and the ones passed stay in the plan until
         `watch_progress` sends the vehicle back for them."""
+        self.last_reached = (ev.seq, ev.received)
         planned = self.waypoint_of(ev)
         slot = None if planned is None else self.slot_of(planned)
         if slot is None:
@@ -444,9 +457,15 @@ class Planner:
             return
         first = waypoint_seq(v.autopilot, 0)
         complete = t.mission_state == 5  # MISSION_STATE_COMPLETE
-        ahead = [] if complete else last.points[max(0, t.mission_seq - first):]
-        needed = any(self.slot_of(p) is not None for p in ahead)
-        if needed:
+        seq = t.mission_seq
+        if self.last_reached is not None and self.last_reached[1] >= last.accepted:
+            seq = max(seq, self.last_reached[0] + 1)  # reached events are more current
+        ahead = [] if complete else last.points[max(0, seq - first):]
+        left = sum(self.slot_of(p) is not None for p in ahead)
+        if 0 < left <= WINDOW_REFILL and left < len(self.state.plan):
+            self.upload("next window")
+            return
+        if left:
             self.ahead_since = None
             return
         now = time.monotonic()

@@ -170,6 +170,7 @@ SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
         "accel_m_s2": (_num(0, 50, strict_lo=True), 5.0),
         "climb_m_s": (_num(0, 50, strict_lo=True), 3.0),
         "acceptance_m": (_num(0, 1000, strict_lo=True), 1.0),
+        "mission_window": (_int(0, 10_000), 20),
         "sensor": (_choice(("vehicle", "virtual")), "vehicle"),
         "sensor_name": (_str, "FIELD"),
         "sensor_noise": (_num(0), 0.0),

@@ -70,8 +70,9 @@ def test_run_agrees_with_the_offline_sim(parity_config, tmp_path, personality, m
         assert a["rmse"] == pytest.approx(s_agent.rmse[-1], rel=0.10)
         assert abs(a["inside_count"] - int(np.sum(s_agent.values > 1.0))) <= 2
         assert a["uploads"] >= 1 and a["mission_time_s"] > 0
-        # Exposure from the stub's own record of the flight, next to the sim's legs.
-        assert a["distance"] == pytest.approx(s_agent.extra["distance"], rel=0.25)
+        # Distance from the stub's own record of the flight: at least the sim's straight
+        # legs, and more only by the turns and detours real flight adds.
+        assert 0.9 * s_agent.extra["distance"] <= a["distance"] <= 2 * s_agent.extra["distance"]
 
     for i in (1, 2):
         plan = read_plan(out / f"agent-{i}.plan")
