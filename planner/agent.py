@@ -137,7 +137,8 @@ class StepResult:
     route: int = 0  # `safe`: via-points in state.route before plan[0]
 
 
-def _condition(state: AgentState, m: Measurement) -> bool:
+def condition(state: AgentState, m: Measurement) -> bool:
+    """Condition the GP on `m` unless it already has it (by origin and seq)."""
     # A non-finite reading or position (a faulty sensor, a corrupt peer message) would
     # poison the factorisation: it is kept out of the GP whatever its source.
     if m.key in state.known or not np.all(np.isfinite([m.x, m.y, m.value])):
@@ -156,7 +157,7 @@ def _apply_peer(state: AgentState, msg: PeerMessage) -> bool:
     state.seen_messages.add((msg.sender, msg.step))
     if cfg.sharing == "data":
         for m in msg.measurements:
-            _condition(state, m)
+            condition(state, m)
     elif cfg.sharing == "average" and msg.mean is not None and msg.var is not None:
         fused_mean, _ = average(state.mean, state.var, msg.mean, msg.var)
         set_prior(state, fused_mean)
@@ -169,11 +170,6 @@ def set_prior(state: AgentState, grid: np.ndarray) -> None:
     state.prior_grid = np.asarray(grid, dtype=float).copy()
     state.prior_version += 1
     state.gp.set_prior_mean(grid_interpolator(state.prior_grid, cfg.grid_shape, cfg.extent))
-
-
-def condition(state: AgentState, m: Measurement) -> bool:
-    """Condition the GP on `m` unless it already has it (by origin and seq)."""
-    return _condition(state, m)
 
 
 def outbox(state: AgentState) -> PeerMessage:
@@ -216,7 +212,7 @@ def step(
     state.plan = state.plan[1:]
     if state.intent is not None:
         state.intent = state.intent[1:]
-    _condition(state, m)
+    condition(state, m)
 
     peers = tuple(sorted({msg.sender for msg in inbox if _apply_peer(state, msg)}))
     state.peers_met += len(peers)

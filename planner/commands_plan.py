@@ -46,9 +46,9 @@ def _endpoint(flag: str, text: str) -> tuple[str, int]:
 def cmd_plan(args) -> int:
     s = load(args.config)
     peers = tuple(_endpoint("--peers", p) for p in args.peers.split(",") if p.strip())
-    for path in (args.signing_key, args.peer_key):
-        if path:
-            read_key(path)  # a bad key file fails here, before anything is written
+    # A bad key file fails here, before anything is written.
+    signing_key = read_key(args.signing_key) if args.signing_key else None
+    peer_key = read_key(args.peer_key) if args.peer_key else None
     if not 1 <= args.agent <= s.scenario["agents"]:
         raise GphtError(f"--agent: must be 1..{s.scenario['agents']}, got {args.agent}")
     logger = logger_from_args(args, args.run_id, AgentConfig.from_scenario(s, args.agent),
@@ -59,8 +59,7 @@ def cmd_plan(args) -> int:
         listen=_endpoint("--listen", args.listen) if args.listen else None, peers=peers,
         run_id=args.run_id, heartbeat_timeout=args.heartbeat_timeout,
         rerun=logger if logger.enabled else None,
-        signing_key=read_key(args.signing_key) if args.signing_key else None,
-        peer_key=read_key(args.peer_key) if args.peer_key else None,
+        signing_key=signing_key, peer_key=peer_key,
     )
     try:
         planner = Planner(s, opts)

@@ -26,7 +26,7 @@ from planner.commands_offline import agent_table
 from planner.errors import GphtError
 from planner.exposure import trajectory
 from planner.processes import ProcessGroup, free_udp_ports, gpht_command, wait_for_line
-from planner.record import AgentRecord, RunRecord
+from planner.record import AgentRecord, RunRecord, team_figures
 from planner.rerun_log import (
     RUN_FILE,
     WorldLogger,
@@ -291,13 +291,9 @@ def errors_per_step(cfg: AgentConfig, store: Store, plan0: np.ndarray, home0: np
 
 
 def team_summary(per_agent: list[dict[str, float]], latencies: list[float]) -> dict[str, float]:
-    """Errors averaged, counts summed, mission time the longest, latency over all uploads."""
-    team: dict[str, float] = {}
-    for k in ("rmse", "l2_error"):
-        team[k] = float(np.mean([a[k] for a in per_agent]))
-    for k in ("inside_count", "inside_intensity", "uploads", "measurements", "path_exposure",
-              "time_above_s", "distance"):
-        team[k] = float(np.sum([a[k] for a in per_agent]))
+    """`record.team_figures`, except that the mission lasts as long as its longest agent
+    and the latency percentiles are over all uploads, not averaged."""
+    team = team_figures(per_agent)
     team["mission_time_s"] = float(np.max([a["mission_time_s"] for a in per_agent]))
     for k, q in (("latency_p50_ms", 50), ("latency_p99_ms", 99)):
         team[k] = float(np.percentile(latencies, q)) if latencies else math.nan

@@ -97,7 +97,6 @@ class Upload:
     """A mission that is (or was) on the vehicle: when it was accepted and what it holds."""
 
     accepted: float
-    first_index: int  # measurement number of its first waypoint
     points: np.ndarray  # its waypoints in domain units
 
     @property
@@ -119,6 +118,7 @@ class Planner:
     ahead_since: float | None = None  # since when the vehicle is past our next point
     rebooted: bool = False
     last_reached: tuple[int, float] | None = None  # (seq, receive time) of the newest
+    plan_version: int = 0  # the stored plan version the state's plan is
 
     def __post_init__(self) -> None:
         s, o = self.scenario, self.options
@@ -134,17 +134,23 @@ class Planner:
                             config=str(s.path) if s.path else None, status="starting")
         plan0 = initial_plans(s)[o.agent - 1]
         home0 = homes(s)[o.agent - 1]
-        if self.store.measurements() or self.store.latest_plan():
+        latest = self.store.latest_plan()
+        if latest is not None:
+            self.plan_version = latest[0]
             self.state = rebuild(self.config, self.store, plan0, home0)
             self.event("resume", f"resumed at step {self.state.step} with "
                                  f"{self.state.gp.n} measurements")
         else:
             self.state = new_agent(self.config, plan0, home0)
-            self.store.add_plan(0, "initial", self.state.plan)
+            self.save_plan("initial")
 
     # --- helpers -------------------------------------------------------------------------
+    def save_plan(self, reason: str) -> None:
+        """Store the remaining plan as a new version, before anything acts on it."""
+        self.plan_version = self.store.add_plan(self.state.step, reason, self.state.plan)
+
     def event(self, kind: str, text: str) -> None:
-        self.store.add_event(self.state.step if hasattr(self, "state") else 0, kind, text)
+        self.store.add_event(self.state.step, kind, text)
         if self.options.rerun is not None:
             self.options.rerun.log_event(kind, text)
 
@@ -179,9 +185,8 @@ class Planner:
             points = points[:window]
         items = v.waypoint_mission(self.mission_points(points),
                                    self.scenario.vehicle["acceptance_m"])
-        version = self.store.latest_plan()[0]
         record = lambda outcome, latency=None: self.store.add_upload(  # noqa: E731
-            version, self.state.step, len(items), self.state.step, outcome, latency)
+            self.plan_version, self.state.step, len(items), outcome, latency)
         for attempt in range(1, UPLOAD_ATTEMPTS + 1):
             try:
                 v.upload_mission(items)
@@ -201,7 +206,7 @@ class Planner:
                     raise GphtError(f"mission upload failed {attempt} times: {exc}") from None
         accepted = time.monotonic()
         latency = None if since is None else (accepted - since) * 1e3
-        self.uploads.append(Upload(accepted, self.state.step, points.copy()))
+        self.uploads.append(Upload(accepted, points.copy()))
         record(outcome, latency)
         if latency is not None:
             self.latencies_ms.append(latency)
@@ -298,13 +303,13 @@ class Planner:
             # flying now, so the mission on board still matches the plan's order.
             self.event("no-reading", "reading lost at a reached point; flown again later")
             st.plan = st.plan[[*range(slot), *range(slot + 1, len(st.plan)), slot]]
-            self.store.add_plan(st.step, "reading lost", st.plan)
+            self.save_plan("reading lost")
             return
         if slot > 0:
             self.event("gap", f"reached a point {slot} ahead of the next; the {slot} "
                               "passed unseen stay in the plan")
             st.plan = st.plan[[slot, *range(slot), *range(slot + 1, len(st.plan))]]
-            self.store.add_plan(st.step, "reached out of order", st.plan)
+            self.save_plan("reached out of order")
         x, y, value = seen
         if not plausible(value, self.scenario.field["bounds"]):
             self.event("bad-reading", f"reading {value} at measurement {st.step} "
@@ -338,7 +343,7 @@ class Planner:
         if self.peer_link is not None:
             self.peer_link.send(result.outbox)
         if result.plan_changed:
-            self.store.add_plan(st.step, f"relocated {result.moved}", st.plan)
+            self.save_plan(f"relocated {result.moved}")
         if self.options.rerun is not None:
             self.options.rerun.log_step(st, result, sim_time, self.metrics())
             self.options.rerun.flush()  # a killed planner keeps every step it stored

@@ -43,6 +43,20 @@ class AgentRecord:
         }
 
 
+# Team totals; every other figure is averaged over the agents.
+SUMMED = frozenset({"inside_count", "inside_intensity", "measurements", "relocations",
+                    "uploads", "path_exposure", "time_above_s", "distance", "order_changes",
+                    "detours"})
+
+
+def team_figures(per_agent: list[dict[str, float]]) -> dict[str, float]:
+    """Team figures from per-agent ones: counts, intensities and totals summed (SUMMED),
+    errors and rates averaged. The `agent` number itself is not a figure."""
+    keys = [k for k in per_agent[0] if k != "agent"]
+    return {k: float(np.sum([p[k] for p in per_agent]) if k in SUMMED
+                     else np.mean([p[k] for p in per_agent])) for k in keys}
+
+
 @dataclass
 class RunRecord:
     """A whole run: the truth on the test grid and every agent's record."""
@@ -57,16 +71,8 @@ class RunRecord:
     states: list | None = None  # the live AgentStates, when a driver keeps them
 
     def team(self) -> dict[str, float]:
-        """Team figures: final errors averaged over agents, counts and intensity summed."""
-        per = [a.figures(self.threshold) for a in self.agents]
-        out: dict[str, float] = {}
-        for key in per[0]:
-            vals = [p[key] for p in per]
-            summed = key in ("inside_count", "inside_intensity", "measurements", "relocations",
-                             "uploads", "path_exposure", "time_above_s", "distance",
-                             "order_changes", "detours")
-            out[key] = float(np.sum(vals) if summed else np.mean(vals))
-        return out
+        """Team figures: see `team_figures`."""
+        return team_figures([a.figures(self.threshold) for a in self.agents])
 
     def without_states(self) -> RunRecord:
         return RunRecord(self.method, self.seed, self.threshold, self.extent, self.grid_shape,

@@ -41,7 +41,7 @@ CREATE TABLE IF NOT EXISTS plans (
     points TEXT NOT NULL, wall REAL NOT NULL);
 CREATE TABLE IF NOT EXISTS uploads (
     id INTEGER PRIMARY KEY, plan_version INTEGER NOT NULL, step INTEGER NOT NULL,
-    items INTEGER NOT NULL, first_index INTEGER NOT NULL, outcome TEXT NOT NULL,
+    items INTEGER NOT NULL, outcome TEXT NOT NULL,
     latency_ms REAL, wall REAL NOT NULL);
 CREATE TABLE IF NOT EXISTS events (
     id INTEGER PRIMARY KEY, step INTEGER NOT NULL, kind TEXT NOT NULL, text TEXT NOT NULL,
@@ -103,13 +103,13 @@ class Store:
                 (step, reason, json.dumps(np.asarray(points).tolist()), time.time()))
         return int(cur.lastrowid)
 
-    def add_upload(self, plan_version: int, step: int, items: int, first_index: int,
-                   outcome: str, latency_ms: float | None) -> None:
+    def add_upload(self, plan_version: int, step: int, items: int, outcome: str,
+                   latency_ms: float | None) -> None:
         with self.db:
             self.db.execute(
-                "INSERT INTO uploads (plan_version, step, items, first_index, outcome,"
-                " latency_ms, wall) VALUES (?, ?, ?, ?, ?, ?, ?)",
-                (plan_version, step, items, first_index, outcome, latency_ms, time.time()))
+                "INSERT INTO uploads (plan_version, step, items, outcome, latency_ms, wall)"
+                " VALUES (?, ?, ?, ?, ?, ?)",
+                (plan_version, step, items, outcome, latency_ms, time.time()))
 
     def add_event(self, step: int, kind: str, text: str) -> None:
         with self.db:

@@ -177,8 +177,9 @@ def test_planner_killed_and_restarted_resumes_and_finishes(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
 
 
-@pytest.mark.timeout(240)
-def test_link_silent_for_ten_seconds_then_back(tmp_path):
+def fly_through_proxy(tmp_path: Path, after: int, fault) -> Path:
+    """Fly agent 1 of a one-vehicle scenario through a `Proxy`; once `after` measurements
+    are stored, call `fault(proxy)`; the planner must then finish with status 0."""
     cfg = config(tmp_path)
     out = tmp_path / "run"
     stub = StubProcess("--config", str(cfg), "--speedup", "10", vehicles=1)
@@ -186,19 +187,30 @@ def test_link_silent_for_ten_seconds_then_back(tmp_path):
     p = None
     try:
         p = start(plan_cmd(cfg, 1, proxy.port, out), tmp_path / "plan.log")
-        wait_for(lambda: len(own_measurements(out / "agent-1.sqlite", 1)) >= 4, 120,
-                 "four measurements")
-        proxy.silent = True
-        time.sleep(10)
-        during = len(own_measurements(out / "agent-1.sqlite", 1))
-        proxy.silent = False
+        wait_for(lambda: len(own_measurements(out / "agent-1.sqlite", 1)) >= after, 120,
+                 f"{after} measurements")
+        fault(proxy)
         assert p.wait(180) == 0, (tmp_path / "plan.log").read_text()
     finally:
         if p is not None:
             stop(p)
         proxy.close()
         stub.stop()
-    assert during < 20
+    return out
+
+
+@pytest.mark.timeout(240)
+def test_link_silent_for_ten_seconds_then_back(tmp_path):
+    during: list[int] = []
+
+    def outage(proxy: Proxy) -> None:
+        proxy.silent = True
+        time.sleep(10)
+        during.append(len(own_measurements(tmp_path / "run" / "agent-1.sqlite", 1)))
+        proxy.silent = False
+
+    out = fly_through_proxy(tmp_path, 4, outage)
+    assert during[0] < 20
     assert_complete_once(out, 1)
     texts = [t for k, t in events(out / "agent-1.sqlite") if k == "link"]
     assert any("no heartbeat" in t for t in texts) and any("back after" in t for t in texts)
@@ -208,26 +220,13 @@ def test_link_silent_for_ten_seconds_then_back(tmp_path):
 def test_vehicle_reboot_mid_mission(tmp_path):
     from vehicle_io.mav import mavlink
 
-    cfg = config(tmp_path)
-    out = tmp_path / "run"
-    stub = StubProcess("--config", str(cfg), "--speedup", "10", vehicles=1)
-    proxy = Proxy(stub.port)
-    p = None
-    try:
-        p = start(plan_cmd(cfg, 1, proxy.port, out), tmp_path / "plan.log")
-        wait_for(lambda: len(own_measurements(out / "agent-1.sqlite", 1)) >= 5, 120,
-                 "five measurements")
+    def reboot(proxy: Proxy) -> None:
         mav = mavlink.MAVLink(None, srcSystem=250, srcComponent=191)
-        mav.robust_parsing = True
-        reboot = mav.command_long_encode(1, 1, mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0,
-                                         1, 0, 0, 0, 0, 0, 0)
-        proxy.inject(reboot.pack(mav))
-        assert p.wait(180) == 0, (tmp_path / "plan.log").read_text()
-    finally:
-        if p is not None:
-            stop(p)
-        proxy.close()
-        stub.stop()
+        msg = mav.command_long_encode(1, 1, mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0,
+                                      1, 0, 0, 0, 0, 0, 0)
+        proxy.inject(msg.pack(mav))
+
+    out = fly_through_proxy(tmp_path, 5, reboot)
     assert_complete_once(out, 1)
     kinds = [k for k, _ in events(out / "agent-1.sqlite")]
     assert "reboot" in kinds
