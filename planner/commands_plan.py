@@ -32,6 +32,11 @@ def add_parser(sub) -> None:
                         "sent and accept only signed messages from the vehicle")
     p.add_argument("--peer-key", metavar="FILE",
                    help="key file (64 hex characters) authenticating peer messages (HMAC)")
+    p.add_argument("--virtual-sensor", action="store_true",
+                   help="the vehicle has no field sensor (SITL): sample the scenario's field "
+                        "at each reported position (as [vehicle] sensor = \"virtual\")")
+    p.add_argument("--arm-timeout", type=float, default=60.0,
+                   help="seconds to wait out the autopilot's pre-arm checks")
     add_rerun_flags(p)
     p.set_defaults(func=cmd_plan)
 
@@ -60,6 +65,7 @@ def cmd_plan(args) -> int:
         run_id=args.run_id, heartbeat_timeout=args.heartbeat_timeout,
         rerun=logger if logger.enabled else None,
         signing_key=signing_key, peer_key=peer_key,
+        virtual_sensor=args.virtual_sensor, arm_timeout=args.arm_timeout,
     )
     try:
         planner = Planner(s, opts)

@@ -8,11 +8,17 @@ without stopping and never goes back to a point it has measured. Peers' messages
 read without waiting and given to the next step. Everything is written to the SQLite
 store before the planner acts on it; a restarted planner resumes from it.
 
-Mission numbering: each upload holds the remaining plan. A reached event names an item
-of the upload that was on the vehicle when the event arrived (by receive time against
-the upload's ACK), and so a planned point; that point is then found in the remaining
-plan. So an event that races an upload, comes twice or late, or follows a lost one, is
-never misread.
+Mission numbering: an upload holds the remaining plan (a window of it). A reached event
+names an item of the upload that was on the vehicle when the event arrived (by receive
+time against the upload's ACK), and so a planned point; that point is then found in the
+remaining plan. So an event that races an upload, comes twice or late, or follows a lost
+one, is never misread. A relocation keeps the items already flown in place and rewrites
+the rest, so that an autopilot with partial writes (ArduPilot) gets only what changed.
+
+Readings are geotagged by vehicle time (`planner.readings`): a point is measured by the
+reading taken nearest to it, wherever the link put it in the stream. A reached point
+with no such reading yet waits up to SETTLE_S for one (a reordering link delivers it
+late), and points the vehicle passed unreported are measured from the history too.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from planner import safe
 from planner.agent import AgentConfig, AgentState, new_agent, step
 from planner.errors import GphtError
 from planner.peers import PeerLink
+from planner.readings import Tagged, Tagger, plausible
 from planner.rerun_log import AgentLogger
 from planner.restore import rebuild
 from planner.scenario import Scenario, field_of, homes, initial_plans
@@ -36,7 +43,7 @@ from planner.store import Store
 from vehicle_io.client import Vehicle
 from vehicle_io.errors import CommandError, MissionRejectedError
 from vehicle_io.geodesy import GeoFrame
-from vehicle_io.items import waypoint_seq
+from vehicle_io.items import MissionItem, waypoint_seq
 from vehicle_io.mav import mavlink
 from vehicle_io.missionfiles import write_plan
 from vehicle_io.telemetry import DEFAULT_RATES_HZ, Reached, Rebooted
@@ -47,9 +54,10 @@ COMMAND_ATTEMPTS = 5
 TRANSIENT_RESULTS = (mavlink.MAV_MISSION_OPERATION_CANCELLED, mavlink.MAV_MISSION_ERROR)
 LINK_TIMEOUT_S = 3.0  # no HEARTBEAT for this long: the link is down (MAVSDK uses 3 s)
 AHEAD_GRACE_S = 1.0  # how long the vehicle must be seen past our next point to act
-FRESH_MS = 50  # a reading and a position this close in vehicle time were taken together
-NEAR_M = 2.0  # a reading this close to the reached waypoint was taken there
+NEAR_M = 2.0  # a reading this close to a planned point measures it (or 3 acceptance radii)
+SETTLE_S = 0.25  # how long a reached point waits for its reading (links reorder ~0-80 ms)
 WINDOW_REFILL = 4  # top the mission up when this many planned points are left on board
+TRACK_FLUSH_S = 1.0  # how often the reported positions are written to the store
 
 
 def bounded(plan: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -62,17 +70,6 @@ def bounded(plan: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         pts[:, axis] = np.nan_to_num(pts[:, axis], nan=centre[axis], posinf=hi[axis],
                                      neginf=lo[axis])
     return np.clip(pts, lo, hi)
-
-
-def plausible(value: float, bounds: tuple[float, float] | None) -> bool:
-    """A finite reading, and not far outside the field's stated bounds (more than one
-    bounds' width beyond them): anything else is a sensor fault, not the field."""
-    if not math.isfinite(value):
-        return False
-    if bounds is None:
-        return True
-    lo, hi = bounds
-    return lo - (hi - lo) <= value <= hi + (hi - lo)
 
 
 @dataclass(frozen=True)
@@ -90,6 +87,8 @@ class PlanOptions:
     run_id: str = "local"
     heartbeat_timeout: float = 15.0
     rerun: AgentLogger | None = None  # Rerun recording, or None when it is off
+    virtual_sensor: bool = False  # sample the scenario's field (a vehicle without sensor)
+    arm_timeout: float = 60.0  # how long pre-arm refusals are waited out
 
 
 @dataclass
@@ -98,10 +97,20 @@ class Upload:
 
     accepted: float
     points: np.ndarray  # its waypoints in domain units
+    items: list[MissionItem]  # as uploaded (home first on ArduPilot)
 
     @property
     def count(self) -> int:
         return len(self.points)
+
+
+@dataclass
+class PendingReach:
+    """A reached point whose reading has not come yet (a reordering link)."""
+
+    event: Reached
+    point: np.ndarray
+    deadline: float
 
 
 @dataclass
@@ -119,6 +128,11 @@ class Planner:
     rebooted: bool = False
     last_reached: tuple[int, float] | None = None  # (seq, receive time) of the newest
     plan_version: int = 0  # the stored plan version the state's plan is
+    pending: list[PendingReach] = field(default_factory=list)
+    on_board: list[MissionItem] | None = None  # the vehicle's mission, when known exactly
+    boots: int = 0  # vehicle reboots seen (the track's clock restarts with each)
+    track_logged_ms: int = -1  # vehicle time of the last position written to the track
+    track_flushed: float = 0.0
 
     def __post_init__(self) -> None:
         s, o = self.scenario, self.options
@@ -128,7 +142,10 @@ class Planner:
         self.frame = GeoFrame.from_scenario(s)
         self.config = AgentConfig.from_scenario(s, o.agent)
         self.altitude = s.world["altitude_m"]
-        self.virtual_field = field_of(s) if s.vehicle["sensor"] == "virtual" else None
+        self.virtual_field = (field_of(s) if s.vehicle["sensor"] == "virtual"
+                              or o.virtual_sensor else None)
+        near = max(NEAR_M, 3 * s.vehicle["acceptance_m"])
+        self.tagger = Tagger(self.frame, near, self.virtual_field)
         self.store = Store(o.out / f"agent-{o.agent}.sqlite")
         self.store.set_meta(agent=o.agent, run_id=o.run_id, connect=o.connect,
                             config=str(s.path) if s.path else None, status="starting")
@@ -165,8 +182,13 @@ class Planner:
         return self.frame.waypoints(pts, alt)
 
     # --- the mission ---------------------------------------------------------------------
-    def upload(self, reason: str, since: float | None = None) -> None:
+    def upload(self, reason: str, since: float | None = None, keep: int = 0) -> None:
         """Upload the remaining plan and make its first waypoint current.
+
+        With `keep = k`, the first k items of the mission on board (flown already) stay
+        as they are and the plan follows them, so the mission keeps its length and an
+        autopilot with partial writes gets only the items that changed
+        (`Vehicle.update_mission`); else the plan goes up as a new mission.
 
         Only MISSION_ACK(ACCEPTED) counts. A transfer that times out leaves the outcome in
         doubt (the vehicle may hold the mission and its ACK got lost), so the planner
@@ -183,36 +205,46 @@ class Planner:
             # an upload costs a round trip per item, which on a slow or lossy link is
             # what delays a relocation reaching the vehicle.
             points = points[:window]
+        board = self.uploads[-1] if self.uploads and self.on_board is not None else None
+        first = 0
+        if board is not None and 0 < keep < board.count and len(points) >= board.count - keep:
+            points = np.vstack([board.points[:keep], points[:board.count - keep]])
+            first = keep
         items = v.waypoint_mission(self.mission_points(points),
                                    self.scenario.vehicle["acceptance_m"])
+        how = "full"
         record = lambda outcome, latency=None: self.store.add_upload(  # noqa: E731
-            self.plan_version, self.state.step, len(items), outcome, latency)
+            self.plan_version, self.state.step, len(items), outcome, latency, how)
         for attempt in range(1, UPLOAD_ATTEMPTS + 1):
             try:
-                v.upload_mission(items)
+                how = v.update_mission(self.on_board, items)
                 outcome = "accepted"
                 break
             except MissionRejectedError as exc:
+                self.on_board = None  # a refused partial write: the next try sends it all
                 if exc.result not in TRANSIENT_RESULTS or attempt == UPLOAD_ATTEMPTS:
                     record(f"failed: {exc}")
                     raise
                 record(f"retry {attempt}: {exc}")
             except GphtError as exc:
+                self.on_board = None
                 if self.holds(items):
                     outcome = "verified"
                     break
                 record(f"retry {attempt}: {exc}")
                 if attempt == UPLOAD_ATTEMPTS:
                     raise GphtError(f"mission upload failed {attempt} times: {exc}") from None
+        self.on_board = list(items)
         accepted = time.monotonic()
         latency = None if since is None else (accepted - since) * 1e3
-        self.uploads.append(Upload(accepted, points.copy()))
+        self.uploads.append(Upload(accepted, points.copy(), list(items)))
         record(outcome, latency)
         if latency is not None:
             self.latencies_ms.append(latency)
-        self.set_current_first()
-        self.event("upload", f"{reason}: {len(points)} waypoints for {len(self.state.plan)} "
-                             f"planned points from measurement {self.state.step}, {outcome}"
+        self.set_current(first)
+        self.event("upload", f"{reason}: {len(points) - first} waypoints for "
+                             f"{len(self.state.plan)} planned points from measurement "
+                             f"{self.state.step}, {outcome} ({how})"
                              + ("" if latency is None else f", {latency:.1f} ms"))
 
     def holds(self, items: list) -> bool:
@@ -226,24 +258,30 @@ class Planner:
         skip = 1 if self.vehicle.autopilot.home_is_item0 else 0
         return len(got) == len(items) and got[skip:] == list(items[skip:])
 
-    def set_current_first(self) -> None:
-        """Make the first waypoint current; on a lossy link the command may be lost, and
-        then `watch_progress` notices the vehicle heading elsewhere and uploads again."""
+    def set_current(self, index: int) -> None:
+        """Make waypoint `index` of the mission current; on a lossy link the command may
+        be lost, and then `watch_progress` notices the vehicle heading elsewhere and
+        uploads again."""
         v = self.vehicle
         assert v is not None
         try:
-            v.set_current(waypoint_seq(v.autopilot, 0))
+            v.set_current(waypoint_seq(v.autopilot, index))
         except GphtError as exc:
             self.event("set-current", f"not confirmed: {exc}")
+
+    def upload_of(self, received: float) -> Upload | None:
+        """The upload that was on the vehicle at local time `received`."""
+        mission = None
+        for u in self.uploads:
+            if u.accepted <= received:
+                mission = u
+        return mission
 
     def waypoint_of(self, ev: Reached) -> np.ndarray | None:
         """The planned point of the mission item a reached event names, in the upload
         that was on the vehicle when the event arrived; None for home or no such item."""
         assert self.vehicle is not None
-        mission = None
-        for u in self.uploads:
-            if u.accepted <= ev.received:
-                mission = u
+        mission = self.upload_of(ev.received)
         if mission is None:
             return None
         k = ev.seq - waypoint_seq(self.vehicle.autopilot, 0)
@@ -257,72 +295,105 @@ class Planner:
         hits = np.nonzero(np.all(self.state.plan == point, axis=1))[0]
         return int(hits[0]) if len(hits) else None
 
-    def observe(self, ev: Reached, planned: np.ndarray) -> tuple[float, float, float] | None:
-        """(x, y, value) of the reading taken at a reached item, or None if it was lost.
-
-        The stub (like a sensor-carrying autopilot) sends the position and the reading,
-        stamped with the same vehicle time, at the moment it reaches an item, then
-        MISSION_ITEM_REACHED. On a lossy link either may be lost, and the newest ones
-        received are then streamed ones from elsewhere. So a reading counts only with a
-        position taken with it (within FRESH_MS of vehicle time) that lies at the
-        reached waypoint (within NEAR_M, or three acceptance radii); else the point
-        stays in the plan to be flown again. (With the virtual sensor the field is
-        sampled at the planned point.)"""
-        if self.virtual_field is not None:
-            x, y = float(planned[0]), float(planned[1])
-            return x, y, float(self.virtual_field(np.array([x, y])))
-        r, p = ev.reading, ev.position
-        if r is None or p is None or abs(p.time_boot_ms - r.time_boot_ms) > FRESH_MS:
-            return None
-        x, y = (float(c) for c in self.frame.from_geodetic(p.lat, p.lon))
-        near = max(NEAR_M, 3 * self.scenario.vehicle["acceptance_m"])
-        if np.hypot(x - planned[0], y - planned[1]) * self.frame.metres_per_unit > near:
-            return None
-        return x, y, r.value
+    def nearest_reading(self, point: np.ndarray, ev: Reached | None = None) -> Tagged | None:
+        """The unused reading taken nearest to `point` (see `planner.readings`), around
+        the vehicle time of reached event `ev` (the newest sample received before it),
+        or else around the vehicle's clock now."""
+        assert self.vehicle is not None
+        t = self.vehicle.telemetry
+        at = t.time_boot_ms or 0
+        if ev is not None:
+            stamps = [s.time_boot_ms for s in (ev.reading, ev.position) if s is not None]
+            at = max(stamps, default=at)
+        return self.tagger.nearest(point, t.position_history, t.reading_history, at)
 
     def on_reached(self, ev: Reached) -> None:
-        """A measurement point reached: read, step, and upload if the plan changed.
+        """A measurement point reached: queue it for its reading (`resolve`).
         (Every reached item, via-points included, also tells `watch_progress` where the
         vehicle is in its mission.)
 
         Events are matched to plan points, not to positions in the plan, so an event
         that arrives late, twice, or after a lost one is never misread: a point no
-        longer in the plan was measured (or moved) already and is ignored; a point
-        further down the plan means the ones before it were passed unseen (their
-        events lost): it is measured now, and the ones passed stay in the plan until
-        `watch_progress` sends the vehicle back for them."""
+        longer in the plan was measured (or moved) already and is ignored."""
         self.last_reached = (ev.seq, ev.received)
         planned = self.waypoint_of(ev)
-        slot = None if planned is None else self.slot_of(planned)
+        if planned is None or self.slot_of(planned) is None:
+            return
+        if any(np.array_equal(p.point, planned) for p in self.pending):
+            return  # the same point reached again (a repeated event)
+        self.pending.append(PendingReach(ev, planned, ev.received + SETTLE_S))
+        self.resolve()
+
+    def resolve(self) -> None:
+        """Measure the queued reached points, oldest first, as their readings come: a
+        point waits for its reading until its deadline, then is flown again later.
+        Points before it in the plan were passed unreported (their events lost): each is
+        measured from the history if a reading near it is there, and otherwise stays in
+        the plan until `watch_progress` sends the vehicle back for it."""
+        changed, since, keep = False, None, 0
+        while self.pending:
+            head = self.pending[0]
+            if self.slot_of(head.point) is None:
+                self.pending.pop(0)
+                continue
+            tag = self.nearest_reading(head.point, head.event)
+            if tag is None and time.monotonic() < head.deadline:
+                break  # wait: its reading may still be on the way
+            self.pending.pop(0)
+            slot = self.slot_of(head.point)
+            assert slot is not None
+            for p in self.state.plan[:slot].copy():
+                passed = self.nearest_reading(p, head.event)
+                if passed is not None and self.slot_of(p) is not None:
+                    self.event("gap", "measured a point passed unreported from the "
+                                      "reading history")
+                    changed |= self.measure(p, passed, head.event.received)
+            if tag is None:
+                self.event("no-reading", "no reading near a reached point; flown again later")
+                self.move_to_end(head.point)
+                continue
+            changed |= self.measure(head.point, tag, head.event.received)
+            since = head.event.received
+            board = self.upload_of(head.event.received)
+            first = waypoint_seq(self.vehicle.autopilot, 0) if self.vehicle else 0
+            if board is not None and board is self.uploads[-1]:
+                keep = head.event.seq - first + 1
+        if changed and not self.done:
+            self.upload("relocated", since, keep=keep)
+
+    def move_to_end(self, point: np.ndarray) -> None:
+        """Fly a point again later: to the end of the plan, after what the vehicle is
+        flying now, so the mission on board still matches the plan's order."""
+        st = self.state
+        slot = self.slot_of(point)
         if slot is None:
             return
+        st.plan = st.plan[[*range(slot), *range(slot + 1, len(st.plan)), slot]]
+        self.save_plan("reading lost")
+
+    def measure(self, point: np.ndarray, tag: Tagged, since: float) -> bool:
+        """Take `tag` as the measurement of planned `point`: store it, step the agent.
+        Returns whether the plan changed (the mission must go up again)."""
         st = self.state
-        seen = self.observe(ev, planned)
-        if seen is None:
-            # Fly it again later: to the end of the plan, after what the vehicle is
-            # flying now, so the mission on board still matches the plan's order.
-            self.event("no-reading", "reading lost at a reached point; flown again later")
-            st.plan = st.plan[[*range(slot), *range(slot + 1, len(st.plan)), slot]]
-            self.save_plan("reading lost")
-            return
+        slot = self.slot_of(point)
+        assert slot is not None
         if slot > 0:
-            self.event("gap", f"reached a point {slot} ahead of the next; the {slot} "
-                              "passed unseen stay in the plan")
             st.plan = st.plan[[slot, *range(slot), *range(slot + 1, len(st.plan))]]
             self.save_plan("reached out of order")
-        x, y, value = seen
+        self.tagger.use(tag)
+        value = tag.value
         if not plausible(value, self.scenario.field["bounds"]):
             self.event("bad-reading", f"reading {value} at measurement {st.step} "
                                       "kept out of the GP")
             value = math.nan
-        m = Measurement(self.config.agent, st.step, x, y, value)
-        clock = ev.reading or ev.position
-        sim_time = clock.time_boot_ms / 1000.0 if clock else 0.0
-        lat, lon, _ = self.frame.to_geodetic(x, y)
+        m = Measurement(self.config.agent, st.step, tag.x, tag.y, value)
+        sim_time = tag.time_boot_ms / 1000.0
+        lat, lon, _ = self.frame.to_geodetic(tag.x, tag.y)
         self.store.add_measurement(m, st.step, float(lat), float(lon), sim_time)
-        self.take_step(m, ev.received, sim_time)
+        return self.take_step(m, since, sim_time)
 
-    def take_step(self, m: Measurement, since: float, sim_time: float) -> None:
+    def take_step(self, m: Measurement, since: float, sim_time: float) -> bool:
+        """The agent step on a stored measurement; returns whether the plan changed."""
         st = self.state
         known_before = set(st.known)
         prior_before = st.prior_version
@@ -347,8 +418,7 @@ class Planner:
         if self.options.rerun is not None:
             self.options.rerun.log_step(st, result, sim_time, self.metrics())
             self.options.rerun.flush()  # a killed planner keeps every step it stored
-        if result.plan_changed and not self.done:
-            self.upload(f"relocated {result.moved}", since)
+        return result.plan_changed
 
     def metrics(self) -> dict[str, float]:
         lat = self.latencies_ms
@@ -364,6 +434,7 @@ class Planner:
                 o.connect, target_system=o.system_id or o.agent, timeout=o.heartbeat_timeout,
                 sensor_name=s.vehicle["sensor_name"] if self.virtual_field is None else None,
                 signing_key=o.signing_key)
+            self.store.set_meta(sensor="virtual" if self.virtual_field else "vehicle")
             self.store.set_meta(status="flying", autopilot=self.vehicle.autopilot.name)
             if not self.done:
                 self.fly()
@@ -388,7 +459,8 @@ class Planner:
         if not v.telemetry.in_air:
             if v.telemetry.time_boot_ms is not None and self.state.step == 0:
                 self.store.set_meta(mission_start_s=v.telemetry.time_boot_ms / 1000.0)
-            self.retry(lambda: v.takeoff(self.altitude), done=lambda: v.telemetry.in_air)
+            self.retry(lambda: v.takeoff(self.altitude, arm_timeout=self.options.arm_timeout),
+                       done=lambda: v.telemetry.in_air)
             self.event("takeoff", f"at {self.altitude:g} m")
         self.upload(reason)
         self.retry(v.start_mission, done=lambda: v.telemetry.mode_role == "mission")
@@ -414,19 +486,47 @@ class Planner:
             self.options.rerun.log_start(self.state)
         self.start_flying("initial" if self.state.step == 0 else "resume")
         while not self.done:
-            for ev in v.poll(0.05):
+            for ev in v.poll(0.02 if self.pending else 0.05):
                 if isinstance(ev, Reached):
                     self.on_reached(ev)
                 elif isinstance(ev, Rebooted):
                     self.event("reboot", f"vehicle clock went back to {ev.time_boot_ms} ms")
-                    self.rebooted = True
+                    self.on_reboot()
+            if self.pending:
+                self.resolve()
             if self.peer_link is not None:
                 self.inbox.extend(self.peer_link.receive())
+            self.log_track()
             self.watch_link()
             if self.rebooted and not self.link_down:
                 self.rebooted = False
                 self.start_flying("after reboot")
             self.watch_progress()
+        self.log_track(force=True)
+
+    def on_reboot(self) -> None:
+        """The autopilot restarted: its clock, and maybe its mission, are new."""
+        self.log_track(force=True)
+        self.rebooted = True
+        self.boots += 1
+        self.track_logged_ms = -1
+        self.on_board = None
+        self.pending.clear()  # their readings' times belong to the old clock
+        self.tagger.forget()
+
+    def log_track(self, force: bool = False) -> None:
+        """Write the positions reported since the last call to the store's track, about
+        once a second: the scores of a flight whose simulator knows no field use it."""
+        now = time.monotonic()
+        if not force and now - self.track_flushed < TRACK_FLUSH_S:
+            return
+        self.track_flushed = now
+        assert self.vehicle is not None
+        new = self.vehicle.telemetry.position_history.after(self.track_logged_ms)
+        if new:
+            self.track_logged_ms = new[-1].time_boot_ms
+            self.store.add_track([(self.boots, p.time_boot_ms, p.lat, p.lon, p.rel_alt)
+                                  for p in new])
 
     def watch_link(self) -> None:
         """Notice a silent link, and when it is back ask for the telemetry streams again
@@ -457,6 +557,8 @@ class Planner:
         t = v.telemetry
         if self.done or not self.uploads or t.mission_seq is None or self.link_down:
             return
+        if self.pending:
+            return  # a reached point is still being measured
         last = self.uploads[-1]
         if t.mission_current_received is None or t.mission_current_received < last.accepted:
             return
@@ -478,6 +580,15 @@ class Planner:
             self.ahead_since = now
         elif now - self.ahead_since > AHEAD_GRACE_S:
             self.ahead_since = None
+            # The points it passed unreported may have their readings in the history.
+            for p in last.points[:max(0, seq - first)]:
+                tag = self.nearest_reading(p) if self.slot_of(p) is not None else None
+                if tag is not None:
+                    self.event("gap", "measured a point passed unreported from the "
+                                      "reading history")
+                    self.measure(p, tag, now)
+            if self.done:
+                return
             self.event("gap", f"vehicle at item {t.mission_seq}"
                               f"{' (complete)' if complete else ''} with "
                               f"{len(self.state.plan)} points unmeasured; flying back")

@@ -11,6 +11,8 @@ resume from:
 * `plans`: each version of the remaining plan (domain points) and why it changed;
 * `uploads`: each mission upload, with its outcome and decision latency;
 * `events`: anything else worth reading later (reconnects, errors, peers met);
+* `track`: the positions the vehicle reported (vehicle time, lat, lon, height), which
+  score a flight whose simulator knows no field (SITL) or a real one;
 * `meta`: scenario path, agent, run id, status.
 """
 
@@ -42,7 +44,10 @@ CREATE TABLE IF NOT EXISTS plans (
 CREATE TABLE IF NOT EXISTS uploads (
     id INTEGER PRIMARY KEY, plan_version INTEGER NOT NULL, step INTEGER NOT NULL,
     items INTEGER NOT NULL, outcome TEXT NOT NULL,
-    latency_ms REAL, wall REAL NOT NULL);
+    latency_ms REAL, wall REAL NOT NULL, transfer TEXT);
+CREATE TABLE IF NOT EXISTS track (
+    id INTEGER PRIMARY KEY, boot INTEGER NOT NULL, time_boot_ms INTEGER NOT NULL,
+    lat REAL NOT NULL, lon REAL NOT NULL, rel_alt REAL NOT NULL, wall REAL NOT NULL);
 CREATE TABLE IF NOT EXISTS events (
     id INTEGER PRIMARY KEY, step INTEGER NOT NULL, kind TEXT NOT NULL, text TEXT NOT NULL,
     wall REAL NOT NULL);
@@ -89,6 +94,22 @@ class Store:
             return False
         return True
 
+    def add_track(self, rows: list[tuple[int, int, float, float, float]]) -> None:
+        """Append reported positions: (boot, time_boot_ms, lat, lon, rel_alt) each; `boot`
+        counts the vehicle's reboots seen, since its clock restarts with each."""
+        if not rows:
+            return
+        wall = time.time()
+        with self.db:
+            self.db.executemany(
+                "INSERT INTO track (boot, time_boot_ms, lat, lon, rel_alt, wall)"
+                " VALUES (?, ?, ?, ?, ?, ?)", [(*r, wall) for r in rows])
+
+    def track(self) -> list[tuple[int, int, float, float, float]]:
+        """The reported positions in the order they were stored."""
+        return [tuple(r) for r in self.db.execute(
+            "SELECT boot, time_boot_ms, lat, lon, rel_alt FROM track ORDER BY id")]
+
     def add_prior(self, grid: np.ndarray, step: int) -> None:
         n = self.db.execute("SELECT COUNT(*) FROM measurements").fetchone()[0]
         with self.db:
@@ -104,12 +125,13 @@ class Store:
         return int(cur.lastrowid)
 
     def add_upload(self, plan_version: int, step: int, items: int, outcome: str,
-                   latency_ms: float | None) -> None:
+                   latency_ms: float | None, transfer: str | None = None) -> None:
+        """One upload attempt; `transfer` says how it went up ("full", "partial A..B")."""
         with self.db:
             self.db.execute(
-                "INSERT INTO uploads (plan_version, step, items, outcome, latency_ms, wall)"
-                " VALUES (?, ?, ?, ?, ?, ?)",
-                (plan_version, step, items, outcome, latency_ms, time.time()))
+                "INSERT INTO uploads (plan_version, step, items, outcome, latency_ms, wall,"
+                " transfer) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                (plan_version, step, items, outcome, latency_ms, time.time(), transfer))
 
     def add_event(self, step: int, kind: str, text: str) -> None:
         with self.db:

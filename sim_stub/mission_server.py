@@ -102,10 +102,12 @@ class ItemChecker:
 @dataclass
 class _Upload:
     peer: tuple[int, int]
-    count: int
+    count: int  # items to receive
     items: list[MissionItem]
     last_tx: float
     retries: int = 0
+    start: int = 0  # a partial write's first index (MISSION_WRITE_PARTIAL_LIST)
+    partial: bool = False
 
 
 class MissionServer:
@@ -140,7 +142,7 @@ class MissionServer:
         self.mav.mission_ack_send(peer[0], peer[1], result, mission_type)
 
     def _request(self, up: _Upload, now: float) -> None:
-        seq = len(up.items)
+        seq = up.start + len(up.items)
         if self.p.request_int:
             self.mav.mission_request_int_send(up.peer[0], up.peer[1], seq, MISSION)
         else:
@@ -166,6 +168,10 @@ class MissionServer:
             return True
         if kind == "MISSION_COUNT":
             self._on_count(m, peer, now)
+        elif kind == "MISSION_WRITE_PARTIAL_LIST":
+            if not self.p.partial_writes:
+                return True  # PX4 ignores it: no answer at all
+            self._on_partial(m, peer, now)
         elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
             self._on_item(m, peer, now)
         elif kind == "MISSION_REQUEST_LIST":
@@ -205,13 +211,31 @@ class MissionServer:
         self.upload = _Upload(peer, m.count, [], now)
         self._request(self.upload, now)
 
+    def _on_partial(self, m, peer: tuple[int, int], now: float) -> None:
+        """ArduPilot's checks: no other transfer running, start <= end <= item count
+        (so a partial write grows a mission by one item at most)."""
+        if getattr(m, "mission_type", MISSION) != MISSION:
+            self._ack(peer, mavlink.MAV_MISSION_UNSUPPORTED, m.mission_type)
+            return
+        if self.upload is not None:
+            self._ack(peer, mavlink.MAV_MISSION_DENIED)
+            return
+        count = len(self.download_items())
+        if not 0 <= m.start_index <= m.end_index <= count:
+            self.text("Flight plan update rejected")
+            self._ack(peer, mavlink.MAV_MISSION_ERROR)
+            return
+        self.upload = _Upload(peer, m.end_index - m.start_index + 1, [], now,
+                              start=m.start_index, partial=True)
+        self._request(self.upload, now)
+
     def _on_item(self, m, peer: tuple[int, int], now: float) -> None:
         up = self.upload
         if up is None or up.peer != peer:
             if self._last_done == (peer, m.seq + 1):
                 self._ack(peer, mavlink.MAV_MISSION_ACCEPTED)  # our ACK was lost
             return
-        if m.seq != len(up.items):
+        if m.seq != up.start + len(up.items):
             self._request(up, now)  # not the one we asked for: ask again
             return
         item, result = self.checker.check(m, self.p)
@@ -227,8 +251,12 @@ class MissionServer:
             self._request(up, now)
             return
         self.upload = None
-        self._last_done = (peer, up.count)
-        self.vehicle.replace_mission(up.items)
+        self._last_done = (peer, up.start + up.count)
+        items = up.items
+        if up.partial:
+            old = self.download_items()
+            items = [*old[:up.start], *up.items, *old[up.start + up.count:]]
+        self.vehicle.replace_mission(items)
         self._ack(peer, mavlink.MAV_MISSION_ACCEPTED)
         self.on_change()
 

@@ -31,6 +31,7 @@ class Personality:
     modes: dict[int, str]  # custom_mode -> canonical mode
     params: ParamMap
     retry_s: float  # wall seconds before the vehicle re-requests a mission item
+    partial_writes: bool = False  # handles MISSION_WRITE_PARTIAL_LIST (ArduPilot)
 
     def custom_mode(self, mode: str) -> int:
         for number, name in self.modes.items():
@@ -68,6 +69,7 @@ ARDUPILOT = Personality(
         "RTL_ALT": ("rtl_alt", 0.01),
     },
     retry_s=1.0,
+    partial_writes=True,
 )
 
 PX4 = Personality(

@@ -12,8 +12,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner.agent import AgentConfig, new_agent, step
-from planner.fly import bounded, plausible
+from planner.fly import bounded
 from planner.peers import PeerLink
+from planner.readings import plausible
 from planner.scenario import validate
 from planner.sharing import Measurement, PeerMessage
 from vehicle_io.geodesy import GeoFrame

@@ -12,6 +12,7 @@ Facts encoded (see /work/shared/mavlink-notes.md):
 - PX4: item 0 is the first real item; the take-off altitude is the MIS_TAKEOFF_ALT
   parameter and NAV_TAKEOFF carries no altitude; the mission starts by switching to
   AUTO.MISSION (as MAVSDK does).
+- ArduPilot handles MISSION_WRITE_PARTIAL_LIST; PX4 does not.
 - Anything that is not ArduPilot is treated like PX4, as MAVSDK does.
 """
 
@@ -37,6 +38,9 @@ class Autopilot:
     starts_with_mission_start: bool
     # ArduPilot accepts DO_SET_MODE only in GUIDED before an arm-and-takeoff
     takeoff_mode: str | None
+    # MISSION_WRITE_PARTIAL_LIST: ArduPilot handles it (GCS_MAVLink's mission protocol);
+    # PX4's mavlink_mission does not, so it always gets whole missions.
+    partial_writes: bool = False
 
     @staticmethod
     def from_heartbeat(autopilot: int) -> Autopilot:
@@ -91,6 +95,7 @@ ARDUPILOT = Autopilot(
     takeoff_alt_param=None,
     starts_with_mission_start=True,
     takeoff_mode="guided",
+    partial_writes=True,
 )
 
 PX4 = Autopilot(

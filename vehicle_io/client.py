@@ -42,7 +42,7 @@ from typing import Any
 from .autopilot import Autopilot
 from .commands import CommandTx, ParamSetTx
 from .errors import CommandError, VehicleIOError
-from .items import MissionItem, build_waypoint_mission
+from .items import MissionItem, build_waypoint_mission, changed_span
 from .link import AUTOPILOT_COMPONENT, DEFAULT_SOURCE_COMPONENT, DEFAULT_SOURCE_SYSTEM, Link
 from .mav import mavlink
 from .mission import (
@@ -60,6 +60,11 @@ NAN = math.nan
 # Re-sends of an unacknowledged command. MAVSDK uses 3; at 20% loss each way a command
 # then fails 1.7% of the time, so one lost ACK in a long flight is near certain.
 COMMAND_RETRIES = 6
+HOME_REQUEST_S = 2.0  # how often HOME_POSITION is asked for until it comes (MAVSDK: 2 s)
+ARM_TIMEOUT_S = 60.0  # how long pre-arm refusals are waited out
+ARM_RETRY_S = 1.0
+ARM_RETRY_RESULTS = (mavlink.MAV_RESULT_FAILED, mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
+                     mavlink.MAV_RESULT_DENIED)
 
 
 class Vehicle:
@@ -174,12 +179,15 @@ class Vehicle:
                 tx.handle(msg, time.monotonic())
         return tx.result
 
-    def wait_until(self, condition, timeout: float, what: str) -> None:
-        """Pump messages until `condition(telemetry)` holds; raises VehicleIOError on timeout."""
+    def wait_until(self, condition, timeout: float, what: str, quiet: bool = False) -> None:
+        """Pump messages until `condition(telemetry)` holds; raises VehicleIOError on
+        timeout (with `quiet`, just returns: a plain wait that keeps telemetry fresh)."""
         deadline = time.monotonic() + timeout
         while not condition(self.telemetry):
             remaining = deadline - time.monotonic()
             if remaining <= 0:
+                if quiet:
+                    return
                 raise VehicleIOError(
                     f"system {self.target_system}: {what} not reached within {timeout:g} s"
                 )
@@ -214,21 +222,66 @@ class Vehicle:
                 self.rate_errors.append(str(e))
 
     def wait_ready(self, timeout: float = 60.0) -> None:
-        """Pump until the vehicle has a 3D GPS fix, a position and a home position (asks
-        for HOME_POSITION once, as MAVProxy does); arming fails before that."""
-        if self.telemetry.home is None:
-            try:
-                self.command(mavlink.MAV_CMD_GET_HOME_POSITION)
-            except CommandError as e:
-                if e.result is None:
-                    raise
-        self.wait_until(lambda t: t.ready, timeout, "GPS fix and home position")
+        """Pump until the vehicle has a 3D GPS fix, a position and a home position.
 
-    def arm(self, wait: bool = True, timeout: float = 10.0) -> None:
-        """MAV_CMD_COMPONENT_ARM_DISARM(1); with `wait`, until HEARTBEAT shows armed."""
-        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        HOME_POSITION is asked for every `HOME_REQUEST_S` until it comes (as MAVSDK
+        does): ArduPilot sends it once when home is set and otherwise only on request,
+        and a request made before home was set is answered with nothing."""
+        next_request = 0.0
+
+        def ready(t: Telemetry) -> bool:
+            nonlocal next_request
+            now = time.monotonic()
+            if t.home is None and now >= next_request:
+                next_request = now + HOME_REQUEST_S
+                self.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+            return t.ready
+
+        what = "GPS fix, position and home"
+        try:
+            self.wait_until(ready, timeout, what)
+        except VehicleIOError:
+            t = self.telemetry
+            missing = [name for name, ok in (("3D fix", t.has_fix),
+                                             ("position", t.position is not None),
+                                             ("home", t.home is not None)) if not ok]
+            raise VehicleIOError(f"system {self.target_system}: {what} not reached within "
+                                 f"{timeout:g} s (no {', no '.join(missing)})") from None
+
+    def request_message(self, msg_id: int) -> None:
+        """Ask for one message (MAV_CMD_REQUEST_MESSAGE, or GET_HOME_POSITION where that
+        is unsupported); a refusal is not an error, since the answer is the message."""
+        try:
+            self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, msg_id, retries=1)
+        except CommandError as e:
+            if e.result == mavlink.MAV_RESULT_UNSUPPORTED and \
+                    msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
+                self.command(mavlink.MAV_CMD_GET_HOME_POSITION, retries=1)
+            elif e.result is None:
+                raise
+
+    def arm(self, wait: bool = True, timeout: float = ARM_TIMEOUT_S) -> None:
+        """MAV_CMD_COMPONENT_ARM_DISARM(1); with `wait`, until HEARTBEAT shows armed.
+
+        An autopilot refuses to arm (MAV_RESULT_FAILED or TEMPORARILY_REJECTED) while
+        its pre-arm checks are pending, for some seconds after the GPS fix on a real
+        ArduCopter: a refusal is retried every `ARM_RETRY_S` until `timeout`, and only
+        then final, named with the autopilot's own last `PreArm:` text."""
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+                break
+            except CommandError as e:
+                if e.result not in ARM_RETRY_RESULTS:
+                    raise
+                if time.monotonic() + ARM_RETRY_S > deadline:
+                    why = self.telemetry.last_prearm or str(e)
+                    raise CommandError(f"system {self.target_system} not armable within "
+                                       f"{timeout:g} s: {why}", result=e.result) from None
+                self.wait_until(lambda _t: False, ARM_RETRY_S, "", quiet=True)
         if wait:
-            self.wait_until(lambda t: t.armed, timeout, "armed")
+            self.wait_until(lambda t: t.armed, 10.0, "armed")
 
     def disarm(self) -> None:
         self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
@@ -243,12 +296,14 @@ class Vehicle:
         if wait:
             self.wait_until(lambda t: t.mode == name, timeout, f"mode {name}")
 
-    def takeoff(self, alt: float, wait: bool = True, timeout: float = 120.0) -> None:
+    def takeoff(self, alt: float, wait: bool = True, timeout: float = 120.0,
+                arm_timeout: float = ARM_TIMEOUT_S) -> None:
         """Take off to `alt` metres above home, the autopilot's way, arming if needed.
 
         ArduPilot: GUIDED, arm, NAV_TAKEOFF(param7 = alt). PX4: MIS_TAKEOFF_ALT = alt, arm,
-        NAV_TAKEOFF without altitude. Waits for `wait_ready` first. With `wait`, returns
-        once the relative altitude is within 5% (at least 0.5 m) of `alt`.
+        NAV_TAKEOFF without altitude. Waits for `wait_ready` first, and for the pre-arm
+        checks up to `arm_timeout` (see `arm`). With `wait`, returns once the relative
+        altitude is within 5% (at least 0.5 m) of `alt`.
         """
         ap = self.autopilot
         self.wait_ready()
@@ -257,7 +312,7 @@ class Vehicle:
         if ap.takeoff_mode:
             self.set_mode(ap.takeoff_mode)
         if not self.telemetry.armed:
-            self.arm()
+            self.arm(timeout=arm_timeout)
         if ap.takeoff_alt_param:
             self.command(mavlink.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, NAN)
         else:
@@ -327,13 +382,31 @@ class Vehicle:
         return build_waypoint_mission(points, self.autopilot, acceptance_m, self.telemetry.home)
 
     def upload_mission(self, items: Sequence[MissionItem], *, timeout: float = MISSION_TIMEOUT_S,
-                       retries: int = MISSION_RETRIES) -> int:  # fmt: skip
+                       retries: int = MISSION_RETRIES,
+                       span: tuple[int, int] | None = None) -> int:  # fmt: skip
         """Upload `items` (seq 0..n-1, home first on ArduPilot); returns the count once the
         vehicle answers MISSION_ACK(ACCEPTED). Raises `MissionRejectedError` (error ACK) or
         `MissionError` (timeout, protocol error). `timeout` is per step (devguide: 1.5 s);
-        `retries` is how many timeouts in a row are tolerated."""
+        `retries` is how many timeouts in a row are tolerated. With `span = (a, b)` only
+        items a..b go up (MISSION_WRITE_PARTIAL_LIST; see `update_mission`)."""
         ids = (self.link, self.target_system, self.target_component)
-        return self.run(UploadTx(*ids, items, timeout=timeout, retries=retries))
+        return self.run(UploadTx(*ids, items, timeout=timeout, retries=retries, span=span))
+
+    def update_mission(self, on_board: Sequence[MissionItem] | None,
+                       items: Sequence[MissionItem]) -> str:
+        """Make the vehicle's mission `items`, knowing it holds `on_board` (None: not
+        known). Sends only the changed items where the autopilot takes partial writes
+        and the length is unchanged, else the whole mission. Returns what was done:
+        "unchanged", "partial A..B" or "full"."""
+        span = None
+        if on_board is not None and len(on_board) == len(items):
+            span = changed_span(on_board, items)
+            if span is None:
+                return "unchanged"
+            if not self.autopilot.partial_writes:
+                span = None
+        self.upload_mission(items, span=span)
+        return "full" if span is None else f"partial {span[0]}..{span[1]}"
 
     def download_mission(self, *, timeout: float = MISSION_TIMEOUT_S,
                          retries: int = MISSION_RETRIES) -> list[MissionItem]:  # fmt: skip

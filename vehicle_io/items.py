@@ -170,3 +170,12 @@ def waypoint_seq(autopilot: Autopilot, index: int) -> int:
 def renumber(items: Iterable[MissionItem], start: int = 0) -> list[MissionItem]:
     """The items with contiguous seq from `start`."""
     return [it.with_seq(start + i) for i, it in enumerate(items)]
+
+
+def changed_span(old: Sequence[MissionItem], new: Sequence[MissionItem]) -> tuple[int, int] | None:
+    """The first and last index at which two equally long missions differ (None: equal).
+    A partial write of that span turns `old` into `new`."""
+    if len(old) != len(new):
+        raise ValueError(f"missions of {len(old)} and {len(new)} items have no common span")
+    diff = [i for i, (a, b) in enumerate(zip(old, new, strict=True)) if a != b]
+    return (diff[0], diff[-1]) if diff else None

@@ -9,6 +9,11 @@ row without progress, except that the last item is re-sent when its ACK does not
 An error ACK raises `MissionRejectedError` naming the result
 (e.g. MAV_MISSION_OUT_OF_BOUNDS); the vehicle then keeps its old mission.
 
+Partial upload (`span`): MISSION_WRITE_PARTIAL_LIST(start, end) instead of the count,
+then the same requests for items start..end only. ArduPilot handles it (an end up to the
+current count, so a mission can grow by one item at most); PX4 does not, so the client
+uses it only where the autopilot says it can (`Autopilot.partial_writes`).
+
 Download: MISSION_REQUEST_LIST, MISSION_COUNT, then MISSION_REQUEST_INT(seq) for each
 item (re-sent on timeout), then our MISSION_ACK(ACCEPTED).
 
@@ -83,20 +88,30 @@ class _MissionTx(Transaction):
 
 
 class UploadTx(_MissionTx):
-    """Upload `items` (seq 0..n-1); `result` is the number of items accepted."""
+    """Upload `items` (seq 0..n-1), or with `span = (start, end)` only those items of
+    the mission `items` (a partial write); `result` is the number of items sent."""
 
     def __init__(self, link: Link, target_system: int, target_component: int,
                  items: Sequence[MissionItem], *, mission_type: int = MISSION,
-                 timeout: float = MISSION_TIMEOUT_S,
-                 retries: int = MISSION_RETRIES) -> None:  # fmt: skip
+                 timeout: float = MISSION_TIMEOUT_S, retries: int = MISSION_RETRIES,
+                 span: tuple[int, int] | None = None) -> None:  # fmt: skip
         super().__init__(link, target_system, target_component, mission_type, timeout, retries)
         self.items = list(items)
         check_items(self.items)
+        if span is not None and not 0 <= span[0] <= span[1] < len(self.items):
+            raise MissionError(f"partial upload of items {span[0]}..{span[1]} of a "
+                               f"{len(self.items)}-item mission")
+        self.span = span
+        self.wanted = set(range(span[0], span[1] + 1)) if span else set(range(len(items)))
         self.requested: set[int] = set()
         self.last_seq: int | None = None
         self.last_request = 0.0
 
     def _send_count(self) -> None:
+        if self.span is not None:
+            self.mav.mission_write_partial_list_send(
+                self.target_system, self.target_component, *self.span, self.mission_type)
+            return
         self.mav.mission_count_send(self.target_system, self.target_component,
                                     len(self.items), self.mission_type)  # fmt: skip
 
@@ -107,10 +122,12 @@ class UploadTx(_MissionTx):
     def handle(self, msg, now: float) -> None:
         if self._is_reply(msg, "MISSION_REQUEST_INT", "MISSION_REQUEST"):
             seq = msg.seq
-            if not 0 <= seq < len(self.items):
+            if seq not in self.wanted:
                 raise MissionError(
                     f"mission upload: system {self.target_system} asked for item {seq} "
                     f"of {len(self.items)}"
+                    + (f" in a partial write of {self.span[0]}..{self.span[1]}"
+                       if self.span else "")
                 )
             # current=1 on item 0 only: MAVSDK insists on exactly one current item.
             self.mav.send(self.items[seq].to_msg(self.target_system, self.target_component,
@@ -123,12 +140,12 @@ class UploadTx(_MissionTx):
             if msg.type == mavlink.MAV_MISSION_ACCEPTED:
                 if self.items and not self.requested:
                     return  # a late duplicate ACK of the previous upload, not ours
-                if len(self.requested) < len(self.items):
+                if len(self.requested) < len(self.wanted):
                     raise MissionError(
                         f"mission upload: system {self.target_system} accepted after "
-                        f"{len(self.requested)} of {len(self.items)} items (protocol error)"
+                        f"{len(self.requested)} of {len(self.wanted)} items (protocol error)"
                     )
-                self.finish(len(self.items))
+                self.finish(len(self.wanted))
                 return
             name = _result_name(msg.type)
             raise MissionRejectedError(
@@ -136,7 +153,7 @@ class UploadTx(_MissionTx):
             )
 
     def tick(self, now: float) -> None:
-        if (self.last_seq is not None and len(self.requested) < len(self.items)
+        if (self.last_seq is not None and len(self.requested) < len(self.wanted)
                 and now - self.last_request > RESEND_S):
             # On a lossy link the item we sent, or the vehicle's next request, may be
             # lost; the vehicle re-requests only after its own timeout (about 1 s on
@@ -150,12 +167,12 @@ class UploadTx(_MissionTx):
             return
         if not self.requested:
             self._send_count()  # the count (or the first request) was lost
-        elif len(self.requested) == len(self.items):
+        elif len(self.requested) == len(self.wanted):
             # Every item went out but no ACK came: the last item or the ACK was lost.
             # Re-sending the last item makes the vehicle accept it or repeat its ACK.
             # (Mid-transfer we only wait: the vehicle re-requests, and an unrequested
             # item can draw an error ACK such as MAV_MISSION_INVALID_SEQUENCE.)
-            last = self.items[-1]
+            last = self.items[max(self.wanted)]
             self.mav.send(last.to_msg(self.target_system, self.target_component,
                                       current=last.seq == 0))  # fmt: skip
 

@@ -7,6 +7,15 @@ events it produced (`Reached`, `SensorReading`, `ModeChanged`, `ArmedChanged`,
 before a MISSION_ITEM_REACHED with it: each `Reached` holds the latest reading received
 at or before it (`reading`) and the position at that moment.
 
+Positions and readings are also kept in vehicle-time order (`position_history`,
+`reading_history`, see `geotag`), so that a reading can be placed where it was taken
+whatever order the link delivered it in; a reboot clears them (the clock restarts).
+
+Readiness (`ready`) follows what the autopilot reports: a 3D fix from GPS_RAW_INT or,
+where that stream never comes, the GPS health bit of SYS_STATUS; a position; a home.
+Its pre-arm state is SYS_STATUS's PREARM_CHECK health bit, and the `PreArm:` texts it
+sends say why it is not armable (`prearm_texts`).
+
 Values no vehicle can report (a latitude beyond ±90°, a longitude beyond ±180°) are not
 taken in: the message is dropped and counted in `rejected` by type, so a planner never
 places a measurement from them. A non-finite sensor value is passed on as it is: the
@@ -20,6 +29,7 @@ from collections import Counter, deque
 from dataclasses import dataclass
 
 from .autopilot import Autopilot
+from .geotag import History
 from .mav import mavlink
 
 
@@ -86,7 +96,12 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
     mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: 2.0,
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    # ArduPilot sends only what the link's rates ask for: without this request a stock
+    # ArduCopter never reports its GPS fix.
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 2.0,
 }
+GPS_HEALTH = mavlink.MAV_SYS_STATUS_SENSOR_GPS
+PREARM_HEALTH = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 
 # A boot clock that falls back by more than this is a reboot, not reordering.
 _REBOOT_SLACK_MS = 2000
@@ -121,7 +136,12 @@ class Telemetry:
         self.time_boot_ms: int | None = None
         self.last_heartbeat: float | None = None
         self.last_reading: SensorReading | None = None
-        self.readings: deque[SensorReading] = deque(maxlen=history)
+        self.readings: deque[SensorReading] = deque(maxlen=history)  # in arrival order
+        self.position_history: History[Position] = History(history)  # in vehicle time
+        self.reading_history: History[SensorReading] = History(history)
+        self.sys_status_health: int | None = None  # SYS_STATUS onboard_control_sensors_health
+        self.sys_status_present: int = 0
+        self.prearm_texts: deque[str] = deque(maxlen=20)  # the autopilot's "PreArm: ..." texts
         self.reached: deque[Reached] = deque()  # consumed by the caller: pop_reached()
         self.reached_history: deque[Reached] = deque(maxlen=history)
         self.messages: dict[str, object] = {}  # latest message of each type, for debugging
@@ -137,13 +157,29 @@ class Telemetry:
         )
 
     @property
+    def has_fix(self) -> bool:
+        """A 3D fix by GPS_RAW_INT, or by SYS_STATUS's GPS health where GPS_RAW_INT has
+        not come (an autopilot streams only what was asked for)."""
+        if "GPS_RAW_INT" in self.messages:
+            return self.gps_fix_type >= mavlink.GPS_FIX_TYPE_3D_FIX
+        health = self.sys_status_health
+        return health is not None and bool(self.sys_status_present & health & GPS_HEALTH)
+
+    @property
     def ready(self) -> bool:
         """A 3D GPS fix, a position and a home: what arming and a mission need."""
-        return (
-            self.gps_fix_type >= mavlink.GPS_FIX_TYPE_3D_FIX
-            and self.position is not None
-            and self.home is not None
-        )
+        return self.has_fix and self.position is not None and self.home is not None
+
+    @property
+    def prearm_ok(self) -> bool | None:
+        """SYS_STATUS's pre-arm health bit: True armable, False not, None not reported."""
+        if self.sys_status_health is None or not self.sys_status_present & PREARM_HEALTH:
+            return None
+        return bool(self.sys_status_health & PREARM_HEALTH)
+
+    @property
+    def last_prearm(self) -> str | None:
+        return self.prearm_texts[-1] if self.prearm_texts else None
 
     @property
     def mode_role(self) -> str | None:
@@ -180,7 +216,13 @@ class Telemetry:
         if boot is not None and msg.get_srcComponent() == 1:
             if self.time_boot_ms is not None and boot + _REBOOT_SLACK_MS < self.time_boot_ms:
                 events.append(Rebooted(boot, now))
-            self.time_boot_ms = boot
+                self.position_history.clear()
+                self.reading_history.clear()
+                self.position = None
+                self.time_boot_ms = boot
+            else:
+                # A late message carries an older time: the clock is the newest seen.
+                self.time_boot_ms = max(boot, self.time_boot_ms or 0)
         if handler is not None:
             events.extend(handler(msg, now) or [])
         return events
@@ -205,8 +247,15 @@ class Telemetry:
         if not _valid_latlon(msg.lat, msg.lon):
             self.rejected["GLOBAL_POSITION_INT"] += 1
             return
-        self.position = Position(msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1000.0,
-                                 msg.alt / 1000.0, msg.time_boot_ms, now)  # fmt: skip
+        p = Position(msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1000.0,
+                     msg.alt / 1000.0, msg.time_boot_ms, now)  # fmt: skip
+        self.position_history.add(p)
+        if self.position is None or p.time_boot_ms >= self.position.time_boot_ms:
+            self.position = p  # the newest in vehicle time, not the last to arrive
+
+    def _on_sys_status(self, msg, now: float) -> None:
+        self.sys_status_present = msg.onboard_control_sensors_present
+        self.sys_status_health = msg.onboard_control_sensors_health
 
     def _on_gps_raw_int(self, msg, now: float) -> None:
         self.gps_fix_type, self.satellites = msg.fix_type, msg.satellites_visible
@@ -238,10 +287,14 @@ class Telemetry:
         if self.sensor_name is None or name != self.sensor_name:
             return []
         r = SensorReading(name, float(msg.value), msg.time_boot_ms, now)
+        if not self.reading_history.add(r):
+            return []  # the same reading again (a duplicated datagram)
         self.last_reading = r
         self.readings.append(r)
         return [r]
 
     def _on_statustext(self, msg, now: float) -> list[Event]:
         text = msg.text.rstrip("\x00") if isinstance(msg.text, str) else str(msg.text)
+        if text.startswith(("PreArm:", "Arm:", "Preflight Fail")):
+            self.prearm_texts.append(text)
         return [StatusText(msg.severity, text, now)]

@@ -1,0 +1,108 @@
+"""Which reading measures a planned point: readings geotagged by vehicle time.
+
+A sensor streams at its own rate, and the link may deliver its readings late, out of
+order, twice or not at all. So a planned point is measured by the reading taken nearest
+to it, placed where the vehicle was at the reading's vehicle time (the position history
+interpolated there, `vehicle_io.geotag.position_at`), among the readings near the moment
+asked about (in vehicle time) that no other point used. Nothing depends on arrival
+order: a reading that comes after the MISSION_ITEM_REACHED it belongs to is found the
+same way, a second copy is the same
+sample, and a lost one leaves the next nearest (or none, and the point is flown again).
+
+With the virtual sensor (a vehicle without one, like SITL) every reported position is a
+reading: the scenario's field sampled where the vehicle was.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from vehicle_io.geodesy import GeoFrame
+from vehicle_io.geotag import History, position_at
+
+MAX_GAP_MS = 1500  # interpolate only between position samples this close in vehicle time
+RECENT_MS = 15_000  # candidates: readings this close in vehicle time to the moment asked
+
+
+@dataclass(frozen=True)
+class Tagged:
+    """A reading placed in the domain: where (x, y), what it read, and when."""
+
+    x: float
+    y: float
+    value: float
+    time_boot_ms: int
+    distance_m: float  # from the planned point
+
+
+def plausible(value: float, bounds: tuple[float, float] | None) -> bool:
+    """A finite reading, and not far outside the field's stated bounds (more than one
+    bounds' width beyond them): anything else is a sensor fault, not the field."""
+    if not math.isfinite(value):
+        return False
+    if bounds is None:
+        return True
+    lo, hi = bounds
+    return lo - (hi - lo) <= value <= hi + (hi - lo)
+
+
+class Tagger:
+    """Finds the reading for a planned point among the recent ones, and remembers which
+    readings were used so that none measures two points."""
+
+    def __init__(self, frame: GeoFrame, near_m: float,
+                 virtual_field: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+        self.frame = frame
+        self.near_m = near_m
+        self.virtual_field = virtual_field
+        self.used: set[int] = set()  # vehicle times of the readings used
+
+    def candidates(self, positions: History, readings: History,
+                   at_ms: int) -> Iterable[tuple[int, float | None]]:
+        """(vehicle time, value) of the unused readings within RECENT_MS of `at_ms`; with
+        the virtual sensor the value is computed later, where the reading is placed."""
+        since, until = at_ms - RECENT_MS, at_ms + RECENT_MS
+        if self.virtual_field is not None:
+            return ((p.time_boot_ms, None) for p in positions.after(since)
+                    if p.time_boot_ms <= until and p.time_boot_ms not in self.used)
+        return ((r.time_boot_ms, r.value) for r in readings.after(since)
+                if r.time_boot_ms <= until and r.time_boot_ms not in self.used)
+
+    def nearest(self, point: np.ndarray, positions: History, readings: History,
+                at_ms: int) -> Tagged | None:
+        """The reading taken nearest to `point` (domain units), within `near_m`, among
+        those taken around vehicle time `at_ms`."""
+        times, values = [], []
+        for t, v in self.candidates(positions, readings, at_ms):
+            times.append(t)
+            values.append(v)
+        if not times:
+            return None
+        fixes = [position_at(positions, t, MAX_GAP_MS) for t in times]
+        keep = [i for i, f in enumerate(fixes) if f is not None]
+        if not keep:
+            return None
+        lat = np.array([fixes[i].lat for i in keep])
+        lon = np.array([fixes[i].lon for i in keep])
+        x, y = (np.atleast_1d(c) for c in self.frame.from_geodetic(lat, lon))
+        d = np.hypot(x - point[0], y - point[1]) * self.frame.metres_per_unit
+        j = int(np.argmin(d))
+        if d[j] > self.near_m:
+            return None
+        i = keep[j]
+        value = values[i]
+        if value is None:
+            assert self.virtual_field is not None
+            value = float(self.virtual_field(np.array([x[j], y[j]])))
+        return Tagged(float(x[j]), float(y[j]), float(value), times[i], float(d[j]))
+
+    def use(self, tagged: Tagged) -> None:
+        self.used.add(tagged.time_boot_ms)
+
+    def forget(self) -> None:
+        """The vehicle rebooted: its clock starts again, old times mean nothing."""
+        self.used.clear()
