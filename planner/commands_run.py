@@ -1,11 +1,13 @@
-"""`gpht run`: the whole loop on one machine: a stub fleet, one planner per vehicle, and
-the report.
+"""`gpht run`: the whole loop on one machine: a fleet, one planner per vehicle, and the
+report.
 
-It starts `gpht stub` with N vehicles and N `gpht plan` processes (each with its own
-UDP peer port, told about the others), waits for them, stops everything it started,
-and then scores the run against the truth, which only the stub and this command know:
-a table per agent and for the team, `summary.json`, the figures and, per agent, the
-executed `.plan` (written by its planner).
+It starts the fleet (`gpht stub` with N vehicles, or with `--sitl` / `--sitl-px4` one
+SITL autopilot per agent, see `planner.sitl`) and N `gpht plan` processes (each with its
+own UDP peer port, told about the others), waits for them, stops everything it started,
+and then scores the run against the truth, which only this command knows: a table per
+agent and for the team, `summary.json`, the figures and, per agent, the executed `.plan`
+(written by its planner). The flown path is the stub's truth log, or, for SITL (which
+knows no field), the positions each vehicle reported to its planner.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from planner import figures, metrics
+from planner import figures, metrics, sitl
 from planner.agent import AgentConfig
 from planner.commands_offline import agent_table
 from planner.errors import GphtError
@@ -65,6 +67,12 @@ def add_parser(sub) -> None:
                         "run.rrd); default on")
     p.add_argument("--rerun-connect", metavar="URL",
                    help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+    p.add_argument("--sitl", metavar="ARDUCOPTER", type=Path,
+                   help="fly ArduCopter SITL instances (this binary) instead of the stub")
+    p.add_argument("--sitl-defaults", metavar="PARM", type=Path,
+                   help="ArduCopter SITL's default parameter file (e.g. copter.parm)")
+    p.add_argument("--sitl-px4", metavar="BUILD_DIR", type=Path,
+                   help="fly PX4 SITL (SIH) instances from this px4_sitl_default build")
     p.set_defaults(func=cmd_run)
 
 
@@ -86,9 +94,37 @@ def own_count(path: Path, agent: int) -> int:
         return 0
 
 
+def sitl_of(args) -> sitl.Sitl | None:
+    """The SITL fleet the flags ask for (None: the stub); one-line errors for bad ones."""
+    if args.sitl and args.sitl_px4:
+        raise GphtError("--sitl and --sitl-px4: choose one autopilot")
+    if args.sitl:
+        if args.sitl_defaults is None:
+            raise GphtError("--sitl needs --sitl-defaults PARM (e.g. copter.parm)")
+        return sitl.ArduPilotSitl(args.sitl, args.sitl_defaults, args.speedup)
+    if args.sitl_px4:
+        return sitl.Px4Sitl(args.sitl_px4, args.speedup)
+    return None
+
+
+def sitl_homes(s: Scenario) -> list[tuple[float, float, float]]:
+    """Each agent's home as (lat, lon, alt AMSL), where its stub twin starts."""
+    frame = GeoFrame.from_scenario(s)
+    out = []
+    for x, y in homes(s):
+        lat, lon, alt = frame.to_geodetic(x, y, 0.0)
+        out.append((float(lat), float(lon), float(alt)))
+    return out
+
+
 def cmd_run(args) -> int:
     s = load(args.config)
     n = s.scenario["agents"]
+    fleet_sitl = sitl_of(args)
+    if fleet_sitl is not None:
+        fleet_sitl.check()  # a missing binary fails here, before any process starts
+        if not sitl.in_private_network():
+            return sitl.reexec_in_namespace(sitl.python_argv())
     key_args: list[object] = []
     for flag, path in (("--signing-key", args.signing_key), ("--peer-key", args.peer_key)):
         if path:
@@ -103,18 +139,16 @@ def cmd_run(args) -> int:
     failures: list[str] = []
     started = time.monotonic()
     try:
-        vehicle_ports = free_udp_ports(n, consecutive=True)
         peer_ports = free_udp_ports(n)
-        stub_log = out / "stub.log"
-        stub = group.start(gpht_command(
-            "stub", "--config", s.path, "--vehicles", n, "--port", vehicle_ports[0],
-            "--speedup", args.speedup, "--personality", args.personality,
-            "--loss", args.loss, "--latency", args.latency, *stub_keys,
-            "--truth-log", out / "truth.jsonl"), stub_log)
-        try:
-            wait_for_line(stub, stub_log, "stub ready", 30.0)
-        except RuntimeError as exc:
-            raise GphtError(f"stub did not start: {exc}") from None
+        if fleet_sitl is None:
+            fleet, connects = start_stub(args, s, out, group, stub_keys)
+            kind = args.personality
+        else:
+            instances = sitl.start(fleet_sitl, list(range(1, n + 1)), sitl_homes(s), out, group)
+            fleet = group.procs[-n:]
+            connects = [["--connect", inst.connect, "--system-id", inst.system_id,
+                         "--virtual-sensor"] for inst in instances]
+            kind = fleet_sitl.name
         rerun_args: list[object] = []
         if args.rerun == "on":
             record_world(s, out, run_id, args.rerun_connect)
@@ -125,12 +159,11 @@ def cmd_run(args) -> int:
         for i in range(1, n + 1):
             peers = ",".join(f"127.0.0.1:{peer_ports[j - 1]}" for j in range(1, n + 1) if j != i)
             argv = gpht_command(
-                "plan", "--config", s.path, "--agent", i,
-                "--connect", f"udpout:127.0.0.1:{vehicle_ports[i - 1]}",
+                "plan", "--config", s.path, "--agent", i, *connects[i - 1],
                 "--listen", f"127.0.0.1:{peer_ports[i - 1]}", "--peers", peers,
                 "--out", out, "--run-id", run_id, *rerun_args, *key_args)
             planners.append(group.start(argv, out / f"agent-{i}.log"))
-        console.print(f"run {run_id}: {n} vehicles ({args.personality}, speedup "
+        console.print(f"run {run_id}: {n} vehicles ({kind}, speedup "
                       f"{args.speedup:g}) in {out}")
         total = n * s.scenario["n_trn"]
         with Progress(TextColumn("measurements"), BarColumn(), MofNCompleteColumn(),
@@ -140,9 +173,11 @@ def cmd_run(args) -> int:
                 if time.monotonic() - started > args.timeout:
                     raise GphtError(f"run did not finish within {args.timeout:g} s; "
                                     f"logs in {out}")
-                if stub.poll() is not None:
-                    raise GphtError(f"stub exited with status {stub.returncode}; "
-                                    f"see {stub_log}")
+                for k, f in enumerate(fleet, start=1):
+                    if f.poll() is not None:
+                        what = "stub" if fleet_sitl is None else f"{kind} instance {k}"
+                        raise GphtError(f"{what} exited with status {f.returncode}; logs "
+                                        f"in {out}")
                 done = sum(own_count(out / f"agent-{i}.sqlite", i) for i in range(1, n + 1))
                 bar.update(task, completed=done)
                 time.sleep(0.5)
@@ -175,6 +210,54 @@ def cmd_run(args) -> int:
     for f in failures:
         console.print(f"[red]{f}[/red]")
     return 1 if failures else 0
+
+
+def start_stub(args, s: Scenario, out: Path, group: ProcessGroup, stub_keys: list[object]):
+    """`gpht stub` with the scenario's vehicles; (its process, each planner's --connect)."""
+    n = s.scenario["agents"]
+    vehicle_ports = free_udp_ports(n, consecutive=True)
+    stub_log = out / "stub.log"
+    stub = group.start(gpht_command(
+        "stub", "--config", s.path, "--vehicles", n, "--port", vehicle_ports[0],
+        "--speedup", args.speedup, "--personality", args.personality,
+        "--loss", args.loss, "--latency", args.latency, *stub_keys,
+        "--truth-log", out / "truth.jsonl"), stub_log)
+    try:
+        wait_for_line(stub, stub_log, "stub ready", 30.0)
+    except RuntimeError as exc:
+        raise GphtError(f"stub did not start: {exc}") from None
+    return [stub], [["--connect", f"udpout:127.0.0.1:{p}"] for p in vehicle_ports]
+
+
+def reported_tracks(s: Scenario, out: Path) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Each vehicle's track (t, x, y) as it reported it to its planner (the store's
+    `track`), airborne and up to its last own measurement: what scores a SITL flight.
+    Each reboot restarts the vehicle clock, so later boots continue after earlier ones."""
+    frame = GeoFrame.from_scenario(s)
+    tracks = {}
+    for i in range(1, s.scenario["agents"] + 1):
+        path = out / f"agent-{i}.sqlite"
+        if not path.exists():
+            continue
+        store = Store(path)
+        try:
+            rows = store.track()
+            own = [m for m in store.measurements() if m.measurement.origin == i]
+        finally:
+            store.close()
+        if not rows:
+            continue
+        boot, t_ms, lat, lon, alt = (np.array(c) for c in zip(*rows, strict=True))
+        t = t_ms / 1000.0
+        offset = 0.0
+        for b in np.unique(boot)[1:]:
+            offset = float(t[boot < b].max())
+            t[boot == b] += offset
+        last = own[-1].sim_time_s if own and own[-1].sim_time_s is not None else np.inf
+        keep = (alt > 0.5) & (t <= last + offset)
+        x, y = frame.from_geodetic(lat[keep], lon[keep])
+        tracks[i] = (t[keep], np.asarray(x), np.asarray(y))
+    return tracks
 
 
 def flown_tracks(path: Path) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -222,7 +305,8 @@ def score(s: Scenario, out: Path) -> tuple[RunRecord, list[dict[str, float]], li
     g = field_of(s)
     truth = g(s.test_points())
     plans0, homes0 = initial_plans(s), homes(s)
-    tracks = flown_tracks(out / "truth.jsonl")
+    truth_log = out / "truth.jsonl"
+    tracks = flown_tracks(truth_log) if truth_log.exists() else reported_tracks(s, out)
     metres = GeoFrame.from_scenario(s).metres_per_unit
     records, per_agent, latencies = [], [], []
     for i in range(1, s.scenario["agents"] + 1):

@@ -70,11 +70,14 @@ class ProcessGroup:
 
     procs: list[subprocess.Popen] = field(default_factory=list)
 
-    def start(self, argv: list[str], log: Path) -> subprocess.Popen:
-        """Start `argv` with stdout and stderr to the file `log`."""
+    def start(self, argv: list[str], log: Path, cwd: Path | None = None,
+              env: dict[str, str] | None = None) -> subprocess.Popen:
+        """Start `argv` with stdout and stderr to the file `log` (in folder `cwd`, with
+        `env` added to the environment)."""
         with open(log, "w") as out:
             p = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, text=True,
-                                 stdin=subprocess.DEVNULL, env=child_env())
+                                 stdin=subprocess.DEVNULL, env={**child_env(), **(env or {})},
+                                 cwd=cwd)
         self.procs.append(p)
         return p
 
