@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench lint clean
+.PHONY: run test test-sitl bench lint clean
 
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,10 @@ run: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check planner vehicle_io sim_stub tests bench
 	$(BIN)/pytest -q
+
+# Only the SITL tests, and a missing SITL fails them (docs/sitl.md says how to build it).
+test-sitl: $(STAMP)
+	GPHT_REQUIRE_SITL=1 $(BIN)/pytest -q -m sitl tests/sitl
 
 bench: $(STAMP)
 	$(BIN)/python -m bench

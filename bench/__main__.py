@@ -7,7 +7,8 @@ import sys
 
 from bench.report import FAILED
 
-SECTIONS = ["bench.core_bench", "bench.stub_bench", "bench.replay_bench", "bench.run_bench"]
+SECTIONS = ["bench.core_bench", "bench.stub_bench", "bench.replay_bench", "bench.run_bench",
+            "bench.sitl_bench"]
 
 
 def main() -> int:

@@ -73,6 +73,8 @@ def add_parser(sub) -> None:
                    help="ArduCopter SITL's default parameter file (e.g. copter.parm)")
     p.add_argument("--sitl-px4", metavar="BUILD_DIR", type=Path,
                    help="fly PX4 SITL (SIH) instances from this px4_sitl_default build")
+    p.add_argument("--arm-timeout", type=float, default=60.0,
+                   help="seconds each planner waits out the autopilot's pre-arm checks")
     p.set_defaults(func=cmd_run)
 
 
@@ -161,7 +163,8 @@ def cmd_run(args) -> int:
             argv = gpht_command(
                 "plan", "--config", s.path, "--agent", i, *connects[i - 1],
                 "--listen", f"127.0.0.1:{peer_ports[i - 1]}", "--peers", peers,
-                "--out", out, "--run-id", run_id, *rerun_args, *key_args)
+                "--out", out, "--run-id", run_id, "--arm-timeout", args.arm_timeout,
+                *rerun_args, *key_args)
             planners.append(group.start(argv, out / f"agent-{i}.log"))
         console.print(f"run {run_id}: {n} vehicles ({kind}, speedup "
                       f"{args.speedup:g}) in {out}")
@@ -193,6 +196,11 @@ def cmd_run(args) -> int:
     finally:
         group.stop_all()
     wall = time.monotonic() - started
+    measured = sum(own_count(out / f"agent-{i}.sqlite", i) for i in range(1, n + 1))
+    if failures and measured == 0:
+        # Nothing flew (a vehicle never armable, a refused mission): nothing to score.
+        more = f" (and {len(failures) - 1} more)" if len(failures) > 1 else ""
+        raise GphtError(f"{failures[0]}{more}; logs in {out}")
     rec, per_agent, latencies = score(s, out)
     team = team_summary(per_agent, latencies)
     summary = {"team": team, "agents": per_agent}

@@ -58,6 +58,7 @@ NEAR_M = 2.0  # a reading this close to a planned point measures it (or 3 accept
 SETTLE_S = 0.25  # how long a reached point waits for its reading (links reorder ~0-80 ms)
 WINDOW_REFILL = 4  # top the mission up when this many planned points are left on board
 TRACK_FLUSH_S = 1.0  # how often the reported positions are written to the store
+STREAM_STALE_S = 2.0  # no position for this long while heartbeats come: ask again
 
 
 def bounded(plan: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -133,6 +134,8 @@ class Planner:
     boots: int = 0  # vehicle reboots seen (the track's clock restarts with each)
     track_logged_ms: int = -1  # vehicle time of the last position written to the track
     track_flushed: float = 0.0
+    streams_asked: float = 0.0  # when the telemetry streams were last asked for
+    reconnects_seen: int = 0  # TCP reconnects of the link already answered
 
     def __post_init__(self) -> None:
         s, o = self.scenario, self.options
@@ -464,6 +467,12 @@ class Planner:
             self.event("takeoff", f"at {self.altitude:g} m")
         self.upload(reason)
         self.retry(v.start_mission, done=lambda: v.telemetry.mode_role == "mission")
+        # The scenario's speed, not the autopilot's default (5 m/s on PX4, 10 on
+        # ArduCopter): mission times then compare across vehicles and the simulator.
+        try:
+            v.set_speed(self.scenario.vehicle["speed_m_s"])
+        except CommandError as exc:
+            self.event("speed", f"cruise speed not set: {exc}")
 
     def retry(self, action, done, attempts: int = COMMAND_ATTEMPTS) -> None:
         """Run a command sequence again when its acknowledgement never came (a lossy
@@ -540,10 +549,33 @@ class Planner:
         elif self.link_down and age < LINK_TIMEOUT_S:
             self.event("link", f"back after {time.monotonic() - self.link_down:.1f} s")
             self.link_down = None
-            try:
-                v.request_rates(DEFAULT_RATES_HZ)
-            except GphtError as exc:
-                self.event("link", f"stream request failed: {exc}")
+            self.ask_streams()
+        elif not self.link_down and self.streams_stale():
+            # Heartbeats come but the position stream stopped: an autopilot that rebooted
+            # quickly (ArduPilot sends only HEARTBEATs until its streams are asked for
+            # again), or a TCP link connected again. Its boot clock, and so the reboot,
+            # shows only once the streams are back.
+            self.event("link", "position stream stopped; asking for the streams again")
+            self.ask_streams()
+
+    def streams_stale(self) -> bool:
+        assert self.vehicle is not None
+        t = self.vehicle.telemetry
+        now = time.monotonic()
+        if now - self.streams_asked < STREAM_STALE_S:
+            return False
+        if self.vehicle.link.reconnects != self.reconnects_seen:
+            self.reconnects_seen = self.vehicle.link.reconnects
+            return True
+        return t.position is None or now - t.position.received > STREAM_STALE_S
+
+    def ask_streams(self) -> None:
+        assert self.vehicle is not None
+        self.streams_asked = time.monotonic()
+        try:
+            self.vehicle.request_rates(DEFAULT_RATES_HZ)
+        except GphtError as exc:
+            self.event("link", f"stream request failed: {exc}")
 
     def watch_progress(self) -> None:
         """Catch what the planner missed. When MISSION_CURRENT keeps showing that the

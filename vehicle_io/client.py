@@ -331,6 +331,11 @@ class Vehicle:
         if self.autopilot.starts_with_mission_start:
             self.command(mavlink.MAV_CMD_MISSION_START, 0, 0)
 
+    def set_speed(self, m_s: float) -> None:
+        """Cruise ground speed for waypoint legs (MAV_CMD_DO_CHANGE_SPEED, speed type 1:
+        ground speed), as both autopilots take it in mission mode."""
+        self.command(mavlink.MAV_CMD_DO_CHANGE_SPEED, 1, m_s, -1)
+
     def set_current(self, seq: int) -> None:
         """Make mission item `seq` the next one flown: MAV_CMD_DO_SET_MISSION_CURRENT, or
         MISSION_SET_CURRENT where the command is unsupported."""

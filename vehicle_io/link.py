@@ -4,7 +4,8 @@ URLs (what pymavlink's `mavlink_connection` understands, checked here first so t
 typo gives a one-line error instead of pymavlink guessing a log file or serial port):
   udpin:HOST:PORT    listen; the vehicle sends to us (ArduPilot SITL's default output)
   udpout:HOST:PORT   send to the vehicle; it answers the last sender (the stub fleet)
-  tcp:HOST:PORT      connect to a TCP server (SITL's tcp:5760)
+  tcp:HOST:PORT      connect to a TCP server (SITL's tcp:5760); connected again when the
+                     server drops it (a rebooting SITL)
   tcpin:HOST:PORT    accept one TCP client
   serial:DEV[:BAUD] or a bare device path (/dev/ttyUSB0, /dev/ttyACM0:57600, COM3)
 
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import re
 import select
+import socket
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -39,6 +41,7 @@ DEFAULT_SOURCE_SYSTEM = 250
 DEFAULT_SOURCE_COMPONENT = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 AUTOPILOT_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1  # vehicles are found by component 1
 HEARTBEAT_PERIOD_S = 1.0
+RECONNECT_S = 0.5  # how often a dropped TCP link is connected again
 
 _NET_SCHEMES = ("udpin", "udpout", "tcp", "tcpin")
 _HOST_PORT = re.compile(r"^(?P<host>[^:\s]+):(?P<port>\d+)$")
@@ -119,6 +122,11 @@ class Link:
         self._stash: deque[Any] = deque()  # whole frames taken out ahead of a new datagram
         if self.url.scheme in ("udpin", "udpout"):
             self._frame_per_datagram()
+        self.connected = True  # a TCP link can be dropped by the vehicle (a reboot)
+        self._next_reconnect = 0.0
+        self.reconnects = 0
+        if self.url.scheme == "tcp":
+            self._reconnect_on_loss()
         self.signing: SignatureGuard | None = None
         if signing_key is not None:
             try:
@@ -150,6 +158,41 @@ class Link:
 
         self.conn.recv = recv_datagram
 
+    def _reconnect_on_loss(self) -> None:
+        # A rebooting SITL (or a TCP bridge) closes the socket and listens again.
+        # pymavlink only prints "EOF on TCP socket" on every read after that; instead
+        # the link notes the loss, and `recv` connects again, quietly, every
+        # RECONNECT_S, until the vehicle listens once more.
+        conn = self.conn
+
+        def lost() -> None:
+            self.connected = False
+            if conn.port is not None:
+                conn.port.close()
+                conn.port = None
+
+        conn.handle_eof = lost
+        conn.handle_disconnect = lost
+
+    def _try_reconnect(self) -> bool:
+        now = time.monotonic()
+        if now < self._next_reconnect:
+            return False
+        self._next_reconnect = now + RECONNECT_S
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        try:
+            sock.connect(self.conn.destination_addr)
+        except OSError:
+            sock.close()
+            return False
+        sock.setblocking(False)
+        sock.setsockopt(socket.SOL_TCP, socket.TCP_NODELAY, 1)
+        self.conn.port = sock
+        self.conn.fd = sock.fileno()
+        self.connected = True
+        self.reconnects += 1
+        return True
+
     @property
     def signature_stats(self) -> SignatureStats:
         """Messages refused for their signature (all zero without signing)."""
@@ -174,10 +217,18 @@ class Link:
         """
         deadline = time.monotonic() + max(0.0, timeout)
         while True:
+            if not self.connected and not self._try_reconnect():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                time.sleep(min(remaining, 0.05))
+                continue
             self.heartbeat_if_due()
             try:
                 msg = self._stash.popleft() if self._stash else self.conn.recv_msg()
             except OSError as e:
+                if self.url.scheme == "tcp" and not self.connected:
+                    continue  # the vehicle closed the link: connect again
                 raise VehicleIOError(f"link {self.url} failed: {e}") from e
             if msg is not None:
                 if msg.get_type() != "BAD_DATA":

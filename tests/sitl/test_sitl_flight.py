@@ -1,0 +1,141 @@
+"""Real autopilots fly the planner: one agent with `gpht plan` (ArduCopter over TCP,
+PX4 over UDP), a planner killed and resumed, an autopilot rebooted mid-mission, and the
+4-agent team with sharing through `gpht run --sitl` / `--sitl-px4`. Stock parameters:
+nothing is tuned for the planner."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from sitl_support import REPO, runner
+
+from planner import sitl
+
+ONE = """
+[scenario]
+name = "sitl-one"
+seed = 5
+agents = 1
+n_trn = 8
+method = "gpht"
+[domain]
+grid = 40
+[field]
+kind = "paper"
+[sharing]
+mode = "none"
+[world]
+origin = [-35.363262, 149.165237, 584.0]
+side_m = 120.0
+altitude_m = 15.0
+[vehicle]
+speed_m_s = 8.0
+acceptance_m = 1.0
+"""
+
+TEAM = ONE.replace('name = "sitl-one"', 'name = "sitl-team"').replace(
+    "agents = 1", "agents = 4").replace('mode = "none"', 'mode = "data"\nR_c = 0.5').replace(
+    "n_trn = 8", "n_trn = 6")
+
+
+def logs(r: subprocess.CompletedProcess, out: Path) -> str:
+    """What went wrong, for an assertion message: the runner's and the planner's output."""
+    log = out / "agent-1.log"
+    return r.stdout + r.stderr + (log.read_text() if log.exists() else "")
+
+
+def store(out: Path, agent: int = 1) -> sqlite3.Connection:
+    return sqlite3.connect(out / f"agent-{agent}.sqlite")
+
+
+def own(db: sqlite3.Connection, agent: int = 1) -> list[int]:
+    return [s for (s,) in db.execute("SELECT seq FROM measurements WHERE origin = ? "
+                                     "ORDER BY seq", (agent,))]
+
+
+def kinds(db: sqlite3.Connection) -> list[str]:
+    return [k for (k,) in db.execute("SELECT kind FROM events ORDER BY id")]
+
+
+def check_flown(out: Path, n: int) -> sqlite3.Connection:
+    db = store(out)
+    assert own(db) == list(range(n)), "each point measured exactly once"
+    assert dict(db.execute("SELECT key, value FROM meta"))["status"] == '"done"'
+    assert "landed" in kinds(db)
+    assert (out / "agent-1.plan").exists()
+    # Readings are the field at the positions the vehicle reported: its track is stored
+    assert db.execute("SELECT COUNT(*) FROM track").fetchone()[0] > 50
+    return db
+
+
+@pytest.mark.timeout(600)
+def test_one_agent_flies_the_mission(autopilot, tmp_path):
+    cfg = tmp_path / "one.toml"
+    cfg.write_text(ONE)
+    out = tmp_path / "run"
+    r = runner("one", autopilot, cfg, out)
+    assert r.returncode == 0, logs(r, out)
+    db = check_flown(out, 8)
+    ups = list(db.execute("SELECT outcome, transfer FROM uploads"))
+    assert ups and all(o in ("accepted", "verified") for o, _ in ups if not o.startswith("retry"))
+    if autopilot == "px4":  # PX4 takes whole missions only
+        assert all(t == "full" for _, t in ups)
+
+
+@pytest.mark.timeout(600)
+def test_planner_killed_and_resumed(autopilot, tmp_path):
+    cfg = tmp_path / "one.toml"
+    cfg.write_text(ONE)
+    out = tmp_path / "run"
+    r = runner("kill", autopilot, cfg, out)
+    assert r.returncode == 0, logs(r, out)
+    assert "planner killed" in r.stdout
+    db = check_flown(out, 8)
+    assert "resume" in kinds(db)
+
+
+@pytest.mark.timeout(600)
+def test_autopilot_rebooted_mid_mission(autopilot, tmp_path):
+    cfg = tmp_path / "one.toml"
+    cfg.write_text(ONE)
+    out = tmp_path / "run"
+    r = runner("reboot", autopilot, cfg, out)
+    assert r.returncode == 0, logs(r, out)
+    db = check_flown(out, 8)
+    if autopilot == "px4":
+        # PX4 refuses to reboot an armed vehicle (MAV_RESULT_DENIED), forced or not
+        assert "reboot ack 2" in r.stdout and "reboot" not in kinds(db)
+        return
+    assert "reboot ack 0" in r.stdout
+    assert "reboot" in kinds(db)
+    uploads = [t for (t,) in db.execute("SELECT text FROM events WHERE kind = 'upload'")]
+    assert any(t.startswith("after reboot") for t in uploads)
+
+
+@pytest.mark.timeout(900)
+def test_team_of_four_with_sharing(autopilot, tmp_path):
+    cfg = tmp_path / "team.toml"
+    cfg.write_text(TEAM)
+    out = tmp_path / "run"
+    flag = (["--sitl", *map(str, sitl.found_arducopter())] if autopilot == "ardupilot"
+            else ["--sitl-px4", str(sitl.found_px4())])
+    if autopilot == "ardupilot":
+        flag.insert(2, "--sitl-defaults")
+    r = subprocess.run([sys.executable, "-m", "planner.cli", "run", "--config", str(cfg), *flag,
+                        "--speedup", "10", "--out", str(out), "--timeout", "600"],
+                       capture_output=True, text=True, timeout=800, cwd=REPO)
+    assert r.returncode == 0, r.stdout + r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert len(summary["agents"]) == 4
+    for a in summary["agents"]:
+        assert a["measurements"] == 6
+        assert a["distance"] > 0  # from the vehicle's own reported track
+    met = sum(kinds(store(out, i)).count("peers") for i in range(1, 5))
+    assert met > 0, "agents within R_c shared their measurements"
+    for i in range(1, 5):
+        assert (out / f"sitl-{i}").is_dir()
