@@ -1,10 +1,10 @@
 """`gpht replay PATH [--step K] [--out DIR]`: a recorded run, checked and summarised
 from its .rrd files alone (no viewer, no vehicles).
 
-PATH is a run folder (its run.rrd, else its per-process files) or .rrd files. Each
-agent's GP is re-run from its logged measurements, and the recomputed estimate must
-equal the logged one to 1e-9 at every step; a mismatch names the agent and step and
-exits with status 3. Otherwise the same table as `gpht sim`/`gpht run` is printed and
+PATH is a run folder (its per-process files) or .rrd files. Each agent's GP is re-run
+from its logged measurements, and the recomputed float64 estimate must match the digest
+logged at every step, bit for bit; a mismatch names the agent and step and exits with
+status 3. Otherwise the same table as `gpht sim`/`gpht run` is printed and
 the same figures (and summary.json) are written, at the last whole step or at step K.
 """
 
@@ -19,7 +19,7 @@ from rich.console import Console
 from planner import figures
 from planner.commands_offline import agent_table
 from planner.errors import GphtError
-from planner.replay import TOLERANCE, ReplayError, load, replay
+from planner.replay import ReplayError, load, replay
 
 
 class ReplayMismatch(GphtError):
@@ -58,8 +58,8 @@ def cmd_replay(args) -> int:
         others = f" (and {len(result.mismatches) - 1} more agent(s))" \
             if len(result.mismatches) > 1 else ""
         raise ReplayMismatch(
-            f"replay: agent {m.agent} step {m.step}: logged estimate differs from the "
-            f"recomputed one by {m.max_diff:.3g} (tolerance {TOLERANCE:g}){others}")
+            f"replay: agent {m.agent} step {m.step}: the recomputed estimate does not match "
+            f"the logged one (up to {m.max_diff:.3g} off the logged image){others}")
     console = Console()
     rec = result.record
     name = run.world.get("name", "run")
@@ -71,12 +71,15 @@ def cmd_replay(args) -> int:
             console.print(f"agent {i}: no whole step in the files, left out")
         elif args.step is not None and args.step > last:
             console.print(f"agent {i}: files end at step {last} (asked for {args.step})")
+        elif max(run.agents[i].rows) > last:
+            console.print(f"agent {i}: step {last + 1} is missing from the files (a writer "
+                          f"killed before its last batch); replayed up to step {last}")
     if not result.has_truth:
         console.print("no /world/truth in the files: rmse and l2_error are nan")
     out = args.out or _default_out(args.paths)
     paths = figures.run_figures(rec, out)
     (out / "summary.json").write_text(json.dumps(rec.team(), indent=2))
-    console.print(f"checked {result.checked} logged estimates (max difference <= "
-                  f"{TOLERANCE:g}) in {time.perf_counter() - t0:.2f} s; wrote {len(paths)} "
+    console.print(f"checked {result.checked} logged estimates bit for bit in "
+                  f"{time.perf_counter() - t0:.2f} s; wrote {len(paths)} "
                   f"figures and summary.json in {out}")
     return 0

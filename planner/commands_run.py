@@ -27,13 +27,7 @@ from planner.errors import GphtError
 from planner.exposure import trajectory
 from planner.processes import ProcessGroup, free_udp_ports, gpht_command, wait_for_line
 from planner.record import AgentRecord, RunRecord, team_figures
-from planner.rerun_log import (
-    RUN_FILE,
-    WorldLogger,
-    log_scores,
-    merge_recordings,
-    recording_files,
-)
+from planner.rerun_log import WorldLogger, log_scores
 from planner.restore import rebuild
 from planner.scenario import Scenario, field_of, homes, initial_plans, load
 from planner.store import Store
@@ -164,10 +158,7 @@ def cmd_run(args) -> int:
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     figures.run_figures(rec, out)
     if args.rerun == "on":
-        log_scores(out / SCORES_FILE, run_id, {r.agent: {"rmse": list(r.rmse),
-                                                         "l2_error": list(r.l2)}
-                                               for r in rec.agents})
-        merge_recordings([*recording_files(out), out / SCORES_FILE], out / RUN_FILE, run_id)
+        log_scores(out / SCORES_FILE, run_id, rec, out)
     console.print(agent_table(rec, f"run {run_id}: {s.scenario['name']}"))
     console.print(run_table(per_agent, team))
     console.print(f"wall time {wall:.1f} s; wrote {out / 'summary.json'}, figures, "

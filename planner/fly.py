@@ -345,8 +345,8 @@ class Planner:
         if result.plan_changed:
             self.save_plan(f"relocated {result.moved}")
         if self.options.rerun is not None:
+            # Written in batches (see planner.rerun_log); the store keeps every step.
             self.options.rerun.log_step(st, result, sim_time, self.metrics())
-            self.options.rerun.flush()  # a killed planner keeps every step it stored
         if result.plan_changed and not self.done:
             self.upload(f"relocated {result.moved}", since)
 

@@ -1,22 +1,24 @@
 """Offline replay of recorded runs: read .rrd files, re-run each agent's GP, check it.
 
-`read_chunks(path)` reads one file with `rerun.chunk.RrdReader` (no viewer), also a file
-cut short by a killed writer: such a file is first copied up to its last whole message.
-`load(paths)` collects what `planner.rerun_log` wrote; `replay(run, step)` re-conditions
-each agent's GP on its logged measurement sequence (and logged priors), checks the
-recomputed estimate against the logged one at every step, and rebuilds the `RunRecord`
-from which `gpht run` and `gpht sim` print their table and draw their figures.
+`read_chunks(path)` reads one file with rerun's own reader (`rerun.chunk.RrdReader`, no
+viewer), also a file cut short by a killed writer: the reader drops an incomplete last
+message. `load(paths)` collects what `planner.rerun_log` wrote; `replay(run, step)`
+re-conditions each agent's GP on its logged measurement sequence (and logged priors),
+checks the recomputed float64 estimate against the digest logged at every step, bit
+for bit, and rebuilds the `RunRecord` from which `gpht run` and `gpht sim` print their
+table and draw their figures.
 
-A step counts as whole when both its `/agents/I/gp` row and its estimate are in the
-file, and every earlier step is too; an agent replays up to its last whole step. A
-restarted planner writes a new segment (`agent-I.rK.rrd`) whose first row restates the
-GP (`rebase`); replay restarts the agent's GP there, and a later segment's rows win.
+A step counts as whole when its `/agents/I/gp` row is in the files, and every earlier
+step is too; an agent replays up to its last whole step. A restarted planner writes a
+new segment (`agent-I.rK.rrd`) whose first row restates the GP (`rebase`); replay checks
+that it restates what it already has and goes on from there.
+
+The reader is rerun-sdk's; TESTED_RERUN is the release range it is tested on (pinned in
+pyproject.toml), and `writer_version` reads which release wrote a file.
 """
 
 from __future__ import annotations
 
-import struct
-import tempfile
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,37 +29,34 @@ import numpy as np
 from planner import metrics
 from planner.gp import IncrementalGP
 from planner.record import AgentRecord, RunRecord
-from planner.rerun_log import RUN_FILE, STEP_ARCHETYPE, from_image, recording_files
+from planner.rerun_log import (
+    RUN_FILE,
+    STEP_ARCHETYPE,
+    estimate_digest,
+    from_image,
+    recording_files,
+)
 from planner.sharing import grid_interpolator
 
-TOLERANCE = 1e-9
+TOLERANCE = 1e-9  # files of older versions logged the float64 image, not a digest
+TESTED_RERUN = ((0, 46), (0, 47))  # [from, to) (major, minor) releases
 # Metrics the table gets from elsewhere (the record's own fields or the gp row).
 _FIXED_METRICS = {"rmse", "l2_error", "inside_count", "inside_intensity", "relocations",
                   "measurements", "peers_met", "relocation_failures"}
-
-# RRD framing, as written by rerun-sdk 0.41: a 12-byte file header ("RRF2", version,
-# options), then messages of (kind u64, length u64, payload); kinds 1-3 are data
-# (store info, Arrow chunk, blueprint activation), kind 0 ends the stream and is followed
-# by the footer. A killed writer leaves a partial last message, which RrdReader rejects.
-_HEADER = 12
-_DATA_KINDS = {1, 2, 3}
 
 
 class ReplayError(Exception):
     """A file or run that cannot be replayed at all."""
 
 
-def whole_prefix(data: bytes) -> int:
-    """Length of the longest prefix of `data` made of the header and whole messages."""
-    if len(data) < _HEADER or data[:4] != b"RRF2":
-        raise ReplayError("not an .rrd file")
-    pos = _HEADER
-    while pos + 16 <= len(data):
-        kind, length = struct.unpack_from("<QQ", data, pos)
-        if kind not in _DATA_KINDS or pos + 16 + length > len(data):
-            break
-        pos += 16 + length
-    return pos
+def writer_version(path: Path) -> tuple[int, int, int]:
+    """The rerun-sdk release that wrote `path`, from its file header ("RRF2", then the
+    version as major, minor, patch bytes after a zero byte)."""
+    with open(path, "rb") as f:
+        head = f.read(12)
+    if len(head) < 12 or head[:4] != b"RRF2":
+        raise ReplayError(f"{path}: not an .rrd file")
+    return head[5], head[6], head[7]
 
 
 def read_chunks(path: Path) -> list:
@@ -66,38 +65,26 @@ def read_chunks(path: Path) -> list:
     from rerun.chunk import RrdReader
 
     path = Path(path)
+    if not path.is_file():
+        raise ReplayError(f"{path}: no such file")
+    writer_version(path)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "no footer" is expected for a killed run
         try:
             return RrdReader(path).stream().to_chunks()
-        except (RuntimeError, ValueError, OSError):
-            pass
-        try:
-            data = path.read_bytes()
-        except OSError as exc:
-            raise ReplayError(f"{path}: cannot read: {exc.strerror}") from None
-        try:
-            n = whole_prefix(data)
-        except ReplayError as exc:
-            raise ReplayError(f"{path}: {exc}") from None
-        with tempfile.TemporaryDirectory() as tmp:
-            cut = Path(tmp) / "whole.rrd"
-            cut.write_bytes(data[:n])
-            try:
-                return RrdReader(cut).stream().to_chunks()
-            except (RuntimeError, ValueError) as exc:
-                raise ReplayError(f"{path}: unreadable even up to its last whole "
-                                  f"message: {exc}") from None
+        except (RuntimeError, ValueError, OSError) as exc:
+            raise ReplayError(f"{path}: unreadable: {exc}") from None
 
 
 def run_files(paths: list[Path]) -> list[Path]:
-    """The files to read for PATH arguments: a folder gives its run.rrd if there is one,
-    else every .rrd in it (the per-process files of a run that was not merged)."""
+    """The files to read for PATH arguments: a folder gives its per-process files (or,
+    for a run of an older version that kept only a merged copy, its run.rrd)."""
     out: list[Path] = []
     for p in map(Path, paths):
         if p.is_dir():
-            merged = p / RUN_FILE
-            files = [merged] if merged.exists() else recording_files(p)
+            files = recording_files(p)
+            if not files and (p / RUN_FILE).exists():
+                files = [p / RUN_FILE]
             if not files:
                 raise ReplayError(f"{p}: no .rrd files in this folder")
             out.extend(files)
@@ -139,17 +126,21 @@ class AgentLog:
     rows: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)
     estimates: dict[int, tuple[Any, Any]] = field(default_factory=dict)  # decoded lazily
     metrics: dict[str, dict[int, float]] = field(default_factory=dict)
-    summary: list[str] = field(default_factory=list)  # the driver's order of its figures
+    summary: dict[str, float] = field(default_factory=dict)  # the driver's, in its order
+    summary_step: int = -1  # the step the summary is of
 
     def last_whole_step(self) -> int:
         """The last step k with every step <= k whole; -1 if step 0 is not."""
         k = -1
-        while (k + 1) in self.rows and (k + 1) in self.estimates:
+        while (k + 1) in self.rows:
             k += 1
         return k
 
-    def estimate(self, k: int) -> np.ndarray:
-        return from_image(_blob_image(*self.estimates[k]))
+    def estimate(self, k: int) -> np.ndarray | None:
+        """The logged image of step k, flattened to test-grid order (None if absent)."""
+        if k not in self.estimates:
+            return None
+        return from_image(_blob_image(*self.estimates[k])).astype(np.float64)
 
 
 @dataclass
@@ -172,6 +163,25 @@ def _static_values(batch, prefix: str) -> dict[str, Any]:
     return out
 
 
+def _read_truth(b) -> np.ndarray | None:
+    if "GphtTruth:values" in b.schema.names:
+        return _array(b.column("GphtTruth:values")[0])
+    if "DepthImage:buffer" in b.schema.names:  # older files: the float64 image
+        return from_image(_blob_image(b.column("DepthImage:buffer")[0],
+                                      b.column("DepthImage:format")[0])).astype(np.float64)
+    return None
+
+
+def _read_metrics(a: AgentLog, name: str, b) -> None:
+    if "Scalars:scalars" not in b.schema.names or "step" not in b.schema.names:
+        return
+    series = a.metrics.setdefault(name, {})
+    for k, cell in zip(b.column("step").to_pylist(), b.column("Scalars:scalars"), strict=True):
+        v = _array(cell)
+        if k is not None and v is not None and len(v):
+            series.setdefault(k, float(v[0]))
+
+
 def load(paths: list[Path]) -> RunLog:
     """Read run folders and/or .rrd files into a `RunLog`."""
     files = run_files(paths)
@@ -179,43 +189,36 @@ def load(paths: list[Path]) -> RunLog:
     truth = None
     world: dict[str, Any] = {}
 
-    def agent(i: int) -> AgentLog:
-        return agents.setdefault(i, AgentLog(i))
+    def agent(text: str) -> AgentLog | None:
+        return agents.setdefault(int(text), AgentLog(int(text))) if text.isdigit() else None
 
     for f in files:
         for chunk in read_chunks(f):
-            ent = chunk.entity_path
-            parts = ent.strip("/").split("/")
+            parts = chunk.entity_path.strip("/").split("/")
             if parts[0] == "world":
-                if ent == "/world/truth" and chunk.is_static:
-                    b = chunk.to_record_batch()
-                    truth = from_image(_blob_image(b.column("DepthImage:buffer")[0],
-                                                   b.column("DepthImage:format")[0]))
-                elif ent == "/world/config":
+                if chunk.entity_path == "/world/truth" and chunk.is_static:
+                    truth = _read_truth(chunk.to_record_batch())
+                elif chunk.entity_path == "/world/config":
                     world.update(_static_values(chunk.to_record_batch(), "GphtWorld"))
                 continue
-            if parts[0] not in ("agents", "metrics") or len(parts) < 3:
+            if parts[0] not in ("agents", "metrics") or len(parts) != 3:
                 continue
-            try:
-                a = agent(int(parts[1]))
-            except ValueError:
-                continue
-            leaf = parts[2]
             b = chunk.to_record_batch()
-            if parts[0] == "metrics":
-                if "Scalars:scalars" in b.schema.names and "step" in b.schema.names:
-                    steps = b.column("step").to_pylist()
-                    vals = b.column("Scalars:scalars")
-                    series = a.metrics.setdefault(leaf, {})
-                    for k, cell in zip(steps, vals, strict=True):
-                        v = _array(cell)
-                        if k is not None and v is not None and len(v):
-                            series.setdefault(k, float(v[0]))
+            if parts[0] == "metrics":  # /metrics/QUANTITY/AGENT
+                a = agent(parts[2])
+                if a is not None:
+                    _read_metrics(a, parts[1], b)
+                continue
+            a, leaf = agent(parts[1]), parts[2]
+            if a is None:
                 continue
             if leaf == "config":
                 a.config.update(_static_values(b, "GphtConfig"))
             elif leaf == "summary" and "GphtSummary:names" in b.schema.names:
-                a.summary = b.column("GphtSummary:names")[0].values.to_pylist()
+                names = b.column("GphtSummary:names")[0].values.to_pylist()
+                values = _array(b.column("GphtSummary:values")[0])
+                a.summary = dict(zip(names, map(float, values), strict=True))
+                a.summary_step = int(_array(b.column("GphtSummary:step")[0])[0])
             elif leaf == "initial_plan" and "GphtPlan:points" in b.schema.names:
                 a.initial_plan = _array(b.column("GphtPlan:points")[0]).reshape(-1, 2)
             elif leaf == "gp":
@@ -266,6 +269,17 @@ def test_points(grid_shape: tuple[int, int], extent: tuple[float, ...]) -> np.nd
     return np.column_stack([gx.ravel(), gy.ravel()])
 
 
+def _rebase(row: dict[str, np.ndarray], added: list[tuple[float, float, float]]) -> int:
+    """How many of a rebase row's restated measurements replay already has; raises if
+    they are not the ones it conditioned on, in that order."""
+    n = len(added)
+    restated = np.column_stack([row["x"], row["y"], row["value"]])
+    if len(restated) < n or not np.array_equal(restated[:n], np.array(added).reshape(-1, 3)):
+        raise ReplayError("a resumed segment restates measurements that differ from the "
+                          "earlier segment's")
+    return n
+
+
 def _replay_agent(a: AgentLog, upto: int, truth: np.ndarray, threshold: float,
                   tol: float) -> tuple[AgentRecord, int, Mismatch | None]:
     c = a.config
@@ -276,25 +290,43 @@ def _replay_agent(a: AgentLog, upto: int, truth: np.ndarray, threshold: float,
     gp = IncrementalGP(test_points(grid_shape, extent), c["alpha"], c["beta"], c["noise"])
     rmse, l2 = [], []
     own: dict[int, tuple[float, float, float]] = {}  # seq -> (x, y, value)
+    added: list[tuple[float, float, float]] = []
+    prior: np.ndarray | None = None
     mismatch = None
     checked = 0
     row: dict[str, np.ndarray] = {}
     for k in range(upto + 1):
         row = a.rows[k]
-        if row.get("rebase") is not None:  # a resumed planner restated its whole GP
-            gp = IncrementalGP(gp.test_points, c["alpha"], c["beta"], c["noise"])
-        for o, q, x, y, v in zip(row["origin"], row["seq"], row["x"], row["y"], row["value"],
-                                 strict=True):
+        # A resumed planner rebuilt its GP from its store with the same operations, so
+        # replay goes on with its own GP after the restated part.
+        skip = _rebase(row, added) if row.get("rebase") is not None else 0
+        for o, q, x, y, v in list(zip(row["origin"], row["seq"], row["x"], row["y"],
+                                      row["value"], strict=True))[skip:]:
             gp.add(np.array([x, y]), v)
+            added.append((x, y, v))
             if int(o) == a.agent:
                 own[int(q)] = (x, y, v)
-        if row.get("prior_mean") is not None:
-            gp.set_prior_mean(grid_interpolator(row["prior_mean"], grid_shape, extent))
-        diff = float(np.max(np.abs(gp.mean - a.estimate(k))))
+        new_prior = row.get("prior_mean")
+        if new_prior is not None and not (prior is not None and skip and
+                                          np.array_equal(new_prior, prior)):
+            prior = new_prior
+            gp.set_prior_mean(grid_interpolator(prior, grid_shape, extent))
         checked += 1
-        if not diff <= tol:  # NaN counts as a mismatch
-            mismatch = Mismatch(a.agent, k, diff)
-            break
+        digest = row.get("digest")
+        logged = a.estimate(k)
+        if digest is not None:
+            if not np.array_equal(estimate_digest(gp.mean), digest.astype(np.uint8)):
+                # How far off, against the (rounded) image, if it is there.
+                diff = float(np.max(np.abs(gp.mean - logged))) if logged is not None \
+                    else float("nan")
+                mismatch = Mismatch(a.agent, k, diff)
+                break
+        else:  # an older file: the float64 image itself
+            diff = float(np.max(np.abs(gp.mean - logged))) if logged is not None \
+                else float("nan")
+            if not diff <= tol:  # NaN counts as a mismatch
+                mismatch = Mismatch(a.agent, k, diff)
+                break
         rmse.append(metrics.rmse(truth, gp.mean))
         l2.append(metrics.l2_error(truth, gp.mean))
     circles = row.get("circles")
@@ -307,11 +339,15 @@ def _replay_agent(a: AgentLog, upto: int, truth: np.ndarray, threshold: float,
     }
     # Driver figures (exposure from the simulator, uploads and latency from a planner):
     # their latest value at or before the step, in the order the driver gave them.
-    names = [*a.summary, *(n for n in a.metrics if n not in a.summary)]
-    for name in names:
+    final = upto >= a.summary_step
+    for name in [*a.summary, *(n for n in a.metrics if n not in a.summary)]:
         series = a.metrics.get(name, {})
         at = [s for s in series if s <= upto]
-        if name not in _FIXED_METRICS and at:
+        if name in _FIXED_METRICS:
+            continue
+        if name in a.summary and final:
+            extra[name] = a.summary[name]
+        elif at:
             extra[name] = series[max(at)]
     rec = AgentRecord(
         agent=a.agent,

@@ -1,40 +1,44 @@
 """Rerun recording of a run: one `AgentLogger` per agent, one `WorldLogger` per driver.
 
 Every process of a run records with application id `gpht` and the run's id as recording
-id, so the viewer shows one recording; each process writes its own file
-(`DIR/agent-I.rrd`, `DIR/world.rrd`), because two writers of one .rrd lose data silently.
-`merge_recordings` joins them into `DIR/run.rrd` at the end.
+id, and writes its own file (`DIR/agent-I.rrd`, `DIR/world.rrd`; two writers of one
+.rrd lose data silently). Those files are the recording: the viewer opens them together
+(`rerun DIR`), as does `gpht replay DIR`; no merged second copy is written. The
+offline simulator, one process, writes one file when given a .rrd path.
 
-Entity paths (images are in pixel coordinates, y down, and every point is converted to
-pixel space, so one Spatial2DView lines everything up):
+Entity paths (pixel coordinates, see `planner.rerun_layout`):
 
-    /world/truth                 DepthImage, static (only a driver that knows the truth)
+    /world/truth                 DepthImage float32, static (a driver that knows it)
     /world/config                GphtWorld: scenario name, method, seed, threshold, grid
+    /world/frame                 LineStrips2D, static: the domain's outline
     /agents/I/config             GphtConfig, static: what replay needs to rebuild the GP
     /agents/I/initial_plan       Points2D + GphtPlan (float64 domain points), static
-    /agents/I/estimate           DepthImage, float64, every step (replay checks it)
-    /agents/I/variance           DepthImage, float32 (display only)
-    /agents/I/binary_map         SegmentationImage (0 cool, 1 hot)
-    /agents/I/circles            Ellipses2D
-    /agents/I/position           Points2D
-    /agents/I/executed           LineStrips2D
-    /agents/I/plan               Points2D, the remaining plan
-    /agents/I/measurement        Points2D + GphtMeasurement (float64 x, y, value)
     /agents/I/gp                 GphtStep: what replay re-runs, one row per step (below)
-    /metrics/I/NAME              Scalars (rmse, inside_count, uploads, latency, ...)
+    /agents/I/estimate           DepthImage float32, rounded for viewing (display only)
+    /agents/I/sigma              DepthImage float32, the GP's standard deviation
+    /agents/I/hot                LineStrips2D: outline of the hot-region map
+    /agents/I/circles            LineStrips2D: the fitted circles, clipped to the domain
+    /agents/I/plan               Points2D, the remaining plan
+    /agents/I/position           Points2D
+    /agents/I/trail              LineStrips2D, the last TRAIL_STEPS legs
+    /agents/I/measurements       Points2D: every own measurement, coloured by its value
+    /agents/I/summary            GphtSummary, static: the driver's end-of-run figures
+    /metrics/Q/I, /metrics/Q/team  Scalars, one entity per quantity Q and agent
     /events/I, /events/world     TextLog (uploads, relocations, peers met, errors)
-
-A restarted planner never overwrites its predecessor's file: it writes the next
-segment `agent-I.rK.rrd`, whose first row restates the whole GP (`rebase`).
 
 The `/agents/I/gp` row of step k holds, in float64, the measurements the GP conditioned
 on during that step in their order (own first, then peers' in `data` mode: the GP is
 order dependent), the prior-mean grid if the step changed it (`average` mode), the
-circles, and the counters. A step only adds measurements before it changes the prior
-(see `planner.agent.step`), and setting a prior recomputes the mean from the data alone,
-so "add these, then set this prior" reproduces the step exactly. Everything replay
-needs sits in one row, written by one log call, so a truncated file holds a step's row
-whole or not at all.
+circles, the counters, and a digest of the float64 estimate after the step. Everything
+replay needs is in that one row, so a file cut anywhere holds a step whole or not at all.
+
+Rows are written in batches: a logger flushes every BATCH_STEPS steps or BATCH_SECONDS
+seconds, whichever comes first, so each entity gets one chunk per batch rather than one
+per step (chunks carry their schema; per-step chunks were most of a file). A killed
+process loses at most its last batch from the recording; its store keeps everything.
+
+A restarted planner never overwrites its predecessor's file: it writes the next
+segment `agent-I.rK.rrd`, whose first row restates the whole GP (`rebase`).
 
 Disabled loggers (`enabled=False`, `--rerun off`) never import rerun and cost one
 attribute test per call.
@@ -42,24 +46,57 @@ attribute test per call.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from planner.rerun_layout import (
+    CIRCLE_COLOR,
+    HOT_COLOR,
+    PLOTS,
+    SIGMA_COLORMAP,
+    TEAM_COLOR,
+    TRAIL_STEPS,
+    Extent,
+    blueprint,
+    circle_strips,
+    color,
+    display_image,
+    from_image,
+    hot_outline,
+    to_image,
+    to_pixels,
+    value_colors,
+)
+
 if TYPE_CHECKING:
     from planner.agent import AgentConfig, AgentState, StepResult
 
+__all__ = ["APP_ID", "RUN_FILE", "STEP_ARCHETYPE", "WORLD_FILE", "AgentLogger", "FleetRecorder",
+           "RerunTarget", "WorldLogger", "agent_file", "estimate_digest", "from_image",
+           "recording_files", "to_image", "to_pixels"]
+
 APP_ID = "gpht"
 WORLD_FILE = "world.rrd"
-RUN_FILE = "run.rrd"
+RUN_FILE = "run.rrd"  # a merged copy, as older versions wrote it; replay still reads one
 STEP_ARCHETYPE = "GphtStep"
-COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
-          (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
+SIGMA_STRIDE = 2  # the sigma image keeps every other test-grid node
+BATCH_STEPS = 10
+BATCH_SECONDS = 5.0
+# Events a step itself yields; `log_step` records them, in one wording, so a driver
+# that also reports them (the planner, to its store) does not log them twice.
+STEP_EVENTS = frozenset({"peers", "relocation", "reorder", "route"})
 
-Extent = tuple[float, float, float, float]
+
+def estimate_digest(mean: np.ndarray) -> np.ndarray:
+    """16-byte BLAKE2b digest of the float64 estimate: what replay checks bit for bit."""
+    data = np.ascontiguousarray(np.asarray(mean, dtype=np.float64)).tobytes()
+    return np.frombuffer(hashlib.blake2b(data, digest_size=16).digest(), dtype=np.uint8)
 
 
 def agent_file(folder: Path, agent: int, segment: int = 0) -> Path:
@@ -78,72 +115,20 @@ def free_agent_file(folder: Path, agent: int) -> Path:
 
 
 def recording_files(folder: Path) -> list[Path]:
-    """A run folder's per-process files in replay order: world, then each agent's
-    segments oldest first (a later segment's rows win for a step in both)."""
-    def key(p: Path) -> tuple[int, int]:
+    """A run folder's .rrd files in replay order: world, then each agent's segments
+    oldest first (a later segment's rows win for a step in both), then the rest
+    (`scores.rrd`). A merged `run.rrd` of an older version is left out: it repeats them."""
+    def key(p: Path) -> tuple[int, int, int]:
+        if p.name == WORLD_FILE:
+            return (0, 0, 0)
         stem = p.name.removeprefix("agent-").removesuffix(".rrd")
         agent, _, seg = stem.partition(".r")
-        return (int(agent), int(seg or 0)) if agent.isdigit() and (seg or "0").isdigit() \
-            else (1 << 30, 0)
+        if p.name.startswith("agent-") and agent.isdigit() and (seg or "0").isdigit():
+            return (1, int(agent), int(seg or 0))
+        return (2, 0, 0)
 
-    folder = Path(folder)
-    world = [folder / WORLD_FILE] if (folder / WORLD_FILE).exists() else []
-    return world + sorted(folder.glob("agent-*.rrd"), key=key)
-
-
-def color(agent: int) -> tuple[int, int, int]:
-    return COLORS[(agent - 1) % len(COLORS)]
-
-
-def to_pixels(points: np.ndarray, grid_shape: tuple[int, int], extent: Extent) -> np.ndarray:
-    """Domain points (m, 2) to image pixel coordinates (u right, v down); test-grid node
-    (i, j) lands on the centre of pixel (j, ny - 1 - i)."""
-    p = np.asarray(points, dtype=float).reshape(-1, 2)
-    x0, x1, y0, y1 = extent
-    ny, nx = grid_shape
-    u = (p[:, 0] - x0) / (x1 - x0) * (nx - 1) + 0.5
-    v = (y1 - p[:, 1]) / (y1 - y0) * (ny - 1) + 0.5
-    return np.column_stack([u, v])
-
-
-def to_image(values: np.ndarray, grid_shape: tuple[int, int]) -> np.ndarray:
-    """Test-grid values (rows = y up) as an image (rows = y down)."""
-    return np.ascontiguousarray(np.asarray(values).reshape(grid_shape)[::-1])
-
-
-def from_image(image: np.ndarray) -> np.ndarray:
-    """The inverse of `to_image`, flattened back to test-grid order."""
-    return np.ascontiguousarray(image[::-1]).ravel()
-
-
-def blueprint(agents: list[int]):
-    """The default layout: one map per agent (estimate, map, circles, paths, every agent's
-    position), the true field, the metrics plots and the event log."""
-    import rerun.blueprint as rrb
-
-    maps = [
-        rrb.Spatial2DView(
-            name=f"agent {i}", origin="/",
-            contents=[f"/agents/{i}/**", f"- /agents/{i}/variance",
-                      *(f"/agents/{j}/position" for j in agents if j != i)],
-        )
-        for i in agents
-    ]
-    world = rrb.Spatial2DView(
-        name="truth and paths", origin="/",
-        contents=["/world/truth", *(f"/agents/{i}/executed" for i in agents),
-                  *(f"/agents/{i}/position" for i in agents)],
-    )
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Grid(*maps, world),
-            rrb.Vertical(rrb.TimeSeriesView(name="metrics", origin="/metrics"),
-                         rrb.TextLogView(name="events", origin="/events")),
-            column_shares=[3, 2],
-        ),
-        rrb.TimePanel(timeline="step"),
-        collapse_panels=False,
-    )
+    files = [p for p in Path(folder).glob("*.rrd") if p.name != RUN_FILE]
+    return sorted(files, key=lambda p: (key(p), p.name))
 
 
 def check_viewer(url: str, timeout: float = 2.0) -> None:
@@ -163,10 +148,10 @@ def check_viewer(url: str, timeout: float = 2.0) -> None:
         socket.create_connection((u.hostname, port), timeout=timeout).close()
     except OSError as exc:
         raise GphtError(f"--rerun-connect: no viewer at {url} ({exc.strerror or exc}); start "
-                        f"one with `rerun --port {port}`") from None
+                        f"one with `rerun --bind 127.0.0.1 --port {port}`") from None
 
 
-def _open_stream(path: Path, run_id: str, agents: list[int], connect: str | None,
+def _open_stream(path: Path, run_id: str, agents: list[int], kind: str, connect: str | None,
                  strict: bool):
     import rerun as rr
 
@@ -177,8 +162,12 @@ def _open_stream(path: Path, run_id: str, agents: list[int], connect: str | None
         check_viewer(connect)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    rec = rr.RecordingStream(APP_ID, recording_id=run_id)
-    bp = blueprint(agents)
+    # The loggers decide when a batch is written (`_Logger._step_done`); the SDK's own
+    # batcher would cut a chunk every 200 ms.
+    batcher = rr.ChunkBatcherConfig(flush_tick=3600.0, flush_num_bytes=256 << 20,
+                                    flush_num_rows=1 << 30)
+    rec = rr.RecordingStream(APP_ID, recording_id=run_id, batcher_config=batcher)
+    bp = blueprint(agents, kind)
     if connect:
         rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(connect), default_blueprint=bp)
     else:
@@ -187,18 +176,22 @@ def _open_stream(path: Path, run_id: str, agents: list[int], connect: str | None
 
 
 class _Logger:
-    """What the agent and world loggers share: the stream, strictness, events, close."""
+    """What the agent and world loggers share: the stream, batching, events, close."""
 
     # A viewer that goes away must not stall or kill a planner: flushes are bounded and
     # their errors are warnings (the file sink is flushed first, being listed first).
     FLUSH_TIMEOUT_S = 2.0
 
-    def __init__(self, rec: Any, events_path: str, strict: bool) -> None:
+    def __init__(self, rec: Any, events_path: str, strict: bool, owns: bool = True) -> None:
         self._rec = rec
         self._events = events_path
         self._strict = strict
+        self._owns = owns  # False: a stream shared with other loggers (one-file sim)
         self._flush_failed = False
         self._grid_shape: tuple[int, int] | None = None
+        self._pending = 0
+        self._last_flush = time.monotonic()
+        self._series: set[str] = set()  # entities whose SeriesLines style is logged
 
     @property
     def enabled(self) -> bool:
@@ -211,17 +204,30 @@ class _Logger:
         self._rec.set_time("step", sequence=int(step))
         self._rec.set_time("sim_time", duration=float(sim_time))
 
+    def _step_done(self) -> None:
+        """Write the batch when it is BATCH_STEPS steps or BATCH_SECONDS old."""
+        self._pending += 1
+        if self._pending >= BATCH_STEPS or \
+                time.monotonic() - self._last_flush >= BATCH_SECONDS:
+            self.flush()
+
     def log_event(self, kind: str, text: str, level: str = "INFO",
                   step: int | None = None, sim_time: float | None = None) -> None:
-        """A TextLog line `kind: text` (kind: upload, relocation, peers, error, ...), at the
-        current step unless `step` is given."""
-        if self._rec is None:
+        """A TextLog line `kind: text` (kind: upload, error, link, ...), at the current
+        step unless `step` is given. Kinds in STEP_EVENTS come from `log_step`."""
+        if self._rec is None or kind in STEP_EVENTS:
             return
+        self._event(kind, text, level, step, sim_time)
+
+    def _event(self, kind: str, text: str, level: str = "INFO", step: int | None = None,
+               sim_time: float | None = None) -> None:
         import rerun as rr
 
         if step is not None:
             self._time(step, sim_time or 0.0)
-        self._log(self._events, rr.TextLog(f"{kind}: {text}", level=level))
+        who = self._events.rsplit("/", 1)[-1]
+        who = f"agent {who}" if who.isdigit() else who
+        self._log(self._events, rr.TextLog(f"{who:<8} {kind}: {text}", level=level))
 
     def log_truth(self, truth: np.ndarray, grid_shape: tuple[int, int] | None = None,
                   value_range: tuple[float, float] | None = None) -> None:
@@ -235,15 +241,28 @@ class _Logger:
         grid_shape = grid_shape or self._grid_shape
         if grid_shape is None:
             raise ValueError("log_truth: grid_shape is needed before log_config")
-
         lo, hi = value_range or (float(np.min(truth)), float(np.max(truth)))
-        self._log("/world/truth", rr.DepthImage(to_image(np.asarray(truth, float), grid_shape),
+        # The float64 values too, once: replay scores against them.
+        self._log("/world/truth", rr.DepthImage(display_image(truth, grid_shape, (lo, hi)),
                                                 colormap="viridis", depth_range=[lo, hi]),
+                  rr.DynamicArchetype("GphtTruth", components={
+                      "values": np.asarray(truth, np.float64).ravel()}),
+                  static=True)
+
+    def _log_frame(self, grid_shape: tuple[int, int]) -> None:
+        """The domain's outline, static: the team view's extent."""
+        import rerun as rr
+
+        ny, nx = grid_shape
+        box = np.array([[0, 0], [nx, 0], [nx, ny], [0, ny], [0, 0]], dtype=np.float32)
+        self._log("/world/frame", rr.LineStrips2D([box], colors=[(90, 90, 90)], radii=0.3),
                   static=True)
 
     def flush(self) -> None:
-        """Push everything logged so far to the file (and viewer): after a flush, a killed
-        process leaves a file that replays up to this point."""
+        """Write everything logged so far to the file (and viewer): after a flush, a
+        killed process leaves a file that replays up to this point."""
+        self._pending = 0
+        self._last_flush = time.monotonic()
         if self._rec is None:
             return
         try:
@@ -259,7 +278,8 @@ class _Logger:
         """Flush and write the file's footer. Safe to call twice."""
         if self._rec is not None:
             self.flush()
-            self._rec.disconnect()
+            if self._owns:
+                self._rec.disconnect()
             self._rec = None
 
     def __enter__(self):
@@ -270,18 +290,25 @@ class _Logger:
 
 
 class WorldLogger(_Logger):
-    """The driver's own file (`world.rrd`): the truth, the run's description, its events."""
+    """The driver's own file (`world.rrd`): the truth, the run's description, the team's
+    figures, its events."""
 
     @classmethod
-    def open(cls, path: Path, run_id: str, *, agents: list[int], connect: str | None = None,
-             enabled: bool = True, strict: bool = False) -> WorldLogger:
-        """`path` is a run folder (the file is `world.rrd` in it) or a .rrd path."""
+    def open(cls, path: Path, run_id: str, *, agents: list[int], kind: str = "flight",
+             connect: str | None = None, enabled: bool = True, strict: bool = False,
+             rec: Any = None) -> WorldLogger:
+        """`path` is a run folder (the file is `world.rrd` in it) or a .rrd path; `kind`
+        picks the blueprint (`planner.rerun_layout.RUN_KINDS`); `rec`: a stream to share
+        instead (the caller closes it)."""
         if not enabled:
             return cls(None, "/events/world", strict)
+        if rec is not None:
+            return cls(rec, "/events/world", strict, owns=False)
         path = Path(path)
         if path.suffix != ".rrd":
             path = path / WORLD_FILE
-        return cls(_open_stream(path, run_id, agents, connect, strict), "/events/world", strict)
+        return cls(_open_stream(path, run_id, agents, kind, connect, strict), "/events/world",
+                   strict)
 
     def log_config(self, *, name: str, method: str, seed: int, threshold: float,
                    grid_shape: tuple[int, int], extent: Extent, agents: int) -> None:
@@ -296,6 +323,26 @@ class WorldLogger(_Logger):
             "grid_shape": np.array(grid_shape, np.int64),
             "extent": np.array(extent, np.float64), "agents": np.array([agents], np.int64),
         }), static=True)
+        self._log_frame(self._grid_shape)
+
+    def log_team(self, name: str, value: float, step: int, sim_time: float) -> None:
+        """A team figure (e.g. rmse over all agents) at `step`, under /metrics/NAME/team."""
+        if self._rec is None:
+            return
+        import rerun as rr
+
+        self._time(step, sim_time)
+        path = f"/metrics/{name}/team"
+        if path not in self._series:
+            self._series.add(path)
+            self._log(path, rr.SeriesLines(names=["team"], colors=[TEAM_COLOR], widths=[2.5]),
+                      static=True)
+        self._log(path, rr.Scalars([float(value)]))
+
+    def step_done(self) -> None:
+        """One step of the team is logged: write the batch if it is due."""
+        if self._rec is not None:
+            self._step_done()
 
 
 class AgentLogger(_Logger):
@@ -303,14 +350,14 @@ class AgentLogger(_Logger):
     `planner.agent.step`. One per planner process, or one per agent in the simulator."""
 
     def __init__(self, rec: Any, config: AgentConfig | None, strict: bool,
-                 value_range: tuple[float, float] | None) -> None:
-        super().__init__(rec, f"/events/{config.agent}" if config else "/events/0", strict)
+                 value_range: tuple[float, float] | None, owns: bool = True) -> None:
+        super().__init__(rec, f"/events/{config.agent}" if config else "/events/0", strict,
+                         owns)
         self.config = config
         self._value_range = value_range
         self._n_known = 0
         self._prior_version = 0  # the prior last logged: state.prior_version ...
         self._prior_obj: Any = None  # ... or, for agents without it, the GP's prior object
-        self._series: set[str] = set()
         self._step: int | None = None
         if config is not None:
             self._grid_shape = config.grid_shape
@@ -321,7 +368,8 @@ class AgentLogger(_Logger):
     @classmethod
     def open(cls, path: Path, run_id: str, config: AgentConfig, *, connect: str | None = None,
              enabled: bool = True, strict: bool = False, agents: list[int] | None = None,
-             value_range: tuple[float, float] | None = None) -> AgentLogger:
+             value_range: tuple[float, float] | None = None, kind: str = "flight",
+             rec: Any = None) -> AgentLogger:
         """Start recording agent `config.agent` of run `run_id`.
 
         `path`: a run folder, or a .rrd path. In a folder the file is `agent-I.rrd`, or,
@@ -332,13 +380,18 @@ class AgentLogger(_Logger):
             rerun's strict mode for the whole process.
         `agents`: every agent of the run, for the stored blueprint (default: this one).
         `value_range`: the colour range of the estimate (e.g. the field's bounds).
+        `kind`: the run kind, for the blueprint (`flight` for `gpht plan`).
+        `rec`: a stream to share with other loggers instead of a file (the caller
+            closes it).
         """
         if not enabled:
             return cls(None, None, strict, value_range)
+        if rec is not None:
+            return cls(rec, config, strict, value_range, owns=False)
         path = Path(path)
         if path.suffix != ".rrd":
             path = free_agent_file(path, config.agent)
-        rec = _open_stream(path, run_id, agents or [config.agent], connect, strict)
+        rec = _open_stream(path, run_id, agents or [config.agent], kind, connect, strict)
         return cls(rec, config, strict, value_range)
 
     def _px(self, points: np.ndarray) -> np.ndarray:
@@ -359,8 +412,12 @@ class AgentLogger(_Logger):
             "r_min": np.array([c.r_min], np.float64), "r_max": np.array([c.r_max], np.float64),
             "R_c": np.array([c.R_c], np.float64),
         }), static=True)
-        self._log(f"{self._root}/binary_map", rr.AnnotationContext(
-            [(0, "cool", (0, 0, 0, 0)), (1, "hot", (255, 40, 40, 110))]), static=True)
+        self._log_frame(c.grid_shape)
+        # The sigma image's pixel (R, C) is test-grid pixel (S R, S C): scale it up so
+        # that its pixel centres land on those pixels' centres.
+        half = 0.5 * (SIGMA_STRIDE - 1)
+        self._log(f"{self._root}/sigma", rr.Transform3D(
+            translation=[-half, -half, 0.0], scale=float(SIGMA_STRIDE)), static=True)
 
     def log_start(self, state: AgentState) -> None:
         """The initial plan and home, static; call once, before the first step."""
@@ -381,19 +438,25 @@ class AgentLogger(_Logger):
 
     def log_step(self, state: AgentState, result: StepResult, sim_time: float = 0.0,
                  metrics: dict[str, float] | None = None) -> None:
-        """Everything about step `result.step`, read from `state` just after it."""
+        """Everything about step `result.step`, read from `state` just after it;
+        `metrics`: the driver's figures (quantities of `PLOTS` are plotted)."""
         if self._rec is None:
             return
+        self._time(result.step, sim_time)
+        self._log_row(state, result)
+        self._log_maps(state)
+        self._log_vehicle(state)
+        for name, value in {"peers_met": state.peers_met, **(metrics or {})}.items():
+            self._scalar(name, value)
+        self._log_step_events(state, result)
+        self._step_done()
+
+    def _log_row(self, state: AgentState, result: StepResult) -> None:
+        """The /agents/I/gp row: what replay re-runs and checks."""
         import rerun as rr
 
-        c = self.config
-        root = self._root
-        self._time(result.step, sim_time)
-
         # The first step this logger sees is not step 0 for a resumed planner: that row
-        # then restates the GP from scratch (every measurement, the current prior), and
-        # replay restarts its GP there. Equal to the live one to rounding: a prior change
-        # recomputes the residuals of all measurements anyway.
+        # then restates the GP (every measurement, the current prior).
         rebase = self._step is None and result.step > 0
         start = 0 if rebase else self._n_known
         self._step = result.step
@@ -411,6 +474,7 @@ class AgentLogger(_Logger):
             "relocations": np.array([state.relocations], np.int64),
             "relocation_failures": np.array([state.relocation_failures], np.int64),
             "peers_met": np.array([state.peers_met], np.int64),
+            "digest": estimate_digest(gp.mean),
         }
         prior = self._prior_change(state)
         if rebase:
@@ -418,51 +482,65 @@ class AgentLogger(_Logger):
             prior = self._current_prior(state)
         if prior is not None:
             row["prior_mean"] = prior
-        self._log(f"{root}/gp", rr.DynamicArchetype(STEP_ARCHETYPE, components=row))
+        self._log(f"{self._root}/gp", rr.DynamicArchetype(STEP_ARCHETYPE, components=row))
 
-        m = result.measurement
-        px = self._px(np.array([[m.x, m.y]]))
-        col = color(c.agent)
-        self._log(f"{root}/measurement",
-                  rr.Points2D(px, radii=1.0, colors=[col], labels=[f"{m.value:.3g}"]),
-                  rr.DynamicArchetype("GphtMeasurement", components={
-                      "x": np.array([m.x]), "y": np.array([m.y]), "value": np.array([m.value])}))
-        self._log(f"{root}/position", rr.Points2D(self._px(state.position), radii=2.0,
-                                                  colors=[col], labels=[f"agent {c.agent}"]))
-        self._log(f"{root}/executed", rr.LineStrips2D([self._px(np.array(state.executed))],
-                                                      colors=[col], radii=0.3))
-        self._log(f"{root}/plan", rr.Points2D(self._px(state.plan), radii=0.7, colors=[col]))
+    def _log_maps(self, state: AgentState) -> None:
+        """Estimate, sigma, the hot-region outline and the circles."""
+        import rerun as rr
 
+        c, root, gp = self.config, self._root, state.gp
         lo, hi = self._value_range or (float(np.min(gp.mean)), float(np.max(gp.mean)) + 1e-12)
-        self._log(f"{root}/estimate", rr.DepthImage(to_image(gp.mean, c.grid_shape),
-                                                    colormap="viridis", depth_range=[lo, hi]))
-        self._log(f"{root}/variance", rr.DepthImage(
-            to_image(gp.var.astype(np.float32), c.grid_shape), colormap="magma",
-            depth_range=[0.0, c.alpha**2]))
-        if state.binary_map is not None:
-            self._log(f"{root}/binary_map", rr.SegmentationImage(
-                to_image(np.asarray(state.binary_map, np.uint8), c.grid_shape)))
-        circles = np.asarray(state.circles, dtype=float).reshape(-1, 3)
-        ny, nx = c.grid_shape
-        x0, x1, y0, y1 = c.extent
-        scale = np.array([(nx - 1) / (x1 - x0), (ny - 1) / (y1 - y0)])
-        self._log(f"{root}/circles", rr.Ellipses2D(
-            centers=self._px(circles[:, :2]), half_sizes=circles[:, 2:3] * scale,
-            colors=[(255, 255, 255)], line_radii=0.4))
+        self._log(f"{root}/estimate", rr.DepthImage(
+            display_image(gp.mean, c.grid_shape, (lo, hi)), colormap="viridis",
+            depth_range=[lo, hi]))
+        # Sigma is smooth on the kernel's length scale: every other node, drawn twice
+        # the size (see _log_config), at a step read off its colour rather than digits.
+        sigma = display_image(np.sqrt(np.maximum(gp.var, 0.0)), c.grid_shape, (0.0, c.alpha),
+                              levels=256)[::SIGMA_STRIDE, ::SIGMA_STRIDE]
+        self._log(f"{root}/sigma", rr.DepthImage(
+            np.ascontiguousarray(sigma), colormap=SIGMA_COLORMAP, depth_range=[0.0, c.alpha],
+            magnification_filter="Linear"))
+        self._log(f"{root}/hot", rr.LineStrips2D(hot_outline(state.binary_map, c.grid_shape),
+                                                 colors=[HOT_COLOR], radii=0.35))
+        self._log(f"{root}/circles", rr.LineStrips2D(
+            circle_strips(state.circles, c.grid_shape, c.extent), colors=[CIRCLE_COLOR],
+            radii=0.3))
 
-        scalars = {"relocations": state.relocations, "peers_met": state.peers_met,
-                   "measurements": gp.n, **(metrics or {})}
-        for name, value in scalars.items():
-            self._scalar(name, value)
+    def _log_vehicle(self, state: AgentState) -> None:
+        """Position, short trail, remaining plan and the own measurements so far."""
+        import rerun as rr
 
+        c, root = self.config, self._root
+        col = color(c.agent)
+        self._log(f"{root}/position", rr.Points2D(
+            self._px(state.position), radii=1.6, colors=[col], labels=[f"{c.agent}"],
+            show_labels=False))
+        trail = np.asarray(state.executed, dtype=float).reshape(-1, 2)[-(TRAIL_STEPS + 1):]
+        self._log(f"{root}/trail", rr.LineStrips2D([self._px(trail)], colors=[col], radii=0.4))
+        self._log(f"{root}/plan", rr.Points2D(self._px(state.plan), radii=0.5,
+                                              colors=[(*col, 160)]))
+        own = [m for m in state.known.values() if m.origin == c.agent]
+        xy = np.array([[m.x, m.y] for m in own], dtype=float).reshape(-1, 2)
+        values = np.array([m.value for m in own], dtype=float)
+        lo, hi = self._value_range or (float(np.min(values)), float(np.max(values)) + 1e-12)
+        self._log(f"{root}/measurements", rr.Points2D(
+            self._px(xy), radii=1.3, colors=value_colors(values, (lo, hi))))
+
+    def _log_step_events(self, state: AgentState, result: StepResult) -> None:
+        n = len(np.asarray(state.circles).reshape(-1, 3))
         if result.moved:
-            self.log_event("relocation", f"moved {result.moved} planned point(s) out of "
-                           f"{len(circles)} circle(s)")
+            self._event("relocation", f"moved {result.moved} planned point(s) out of {n} "
+                                      "circle(s)")
         if result.failed:
-            self.log_event("relocation", f"{result.failed} point(s) could not be moved",
-                           level="WARN")
+            self._event("relocation", f"{result.failed} point(s) could not be moved",
+                        level="WARN")
         if result.peers:
-            self.log_event("peers", "met agent(s) " + ", ".join(map(str, result.peers)))
+            self._event("peers", "met agent(s) " + ", ".join(map(str, result.peers)))
+        if getattr(result, "reordered", False):
+            self._event("reorder", f"visiting order of {len(state.plan)} points shortened")
+        if getattr(result, "route", 0):
+            self._event("route", f"leg to the next point routed round the unsafe set by "
+                                 f"{result.route} via-points")
 
     def _prior_change(self, state: AgentState) -> np.ndarray | None:
         """The GP's prior-mean grid if it changed since the last step (`average` mode)."""
@@ -489,7 +567,7 @@ class AgentLogger(_Logger):
 
     def log_metrics(self, metrics: dict[str, float], step: int | None = None,
                     sim_time: float | None = None) -> None:
-        """Scalars under /metrics/I/NAME, at `step` or the last logged step."""
+        """Scalars under /metrics/NAME/I, at `step` or the last logged step."""
         if self._rec is None:
             return
         if step is not None:
@@ -498,119 +576,163 @@ class AgentLogger(_Logger):
             self._scalar(name, value)
 
     def log_summary(self, extra: dict[str, float]) -> None:
-        """End-of-run figures of this agent (at the last step), and their order, so that
-        replay's table has the driver's columns in the driver's order."""
+        """End-of-run figures of this agent, as of its last step, in the driver's order,
+        so that replay's table has the driver's columns in the driver's order."""
         if self._rec is None or not extra:
             return
         import rerun as rr
 
-        self.log_metrics(extra)
         self._log(f"{self._root}/summary", rr.DynamicArchetype("GphtSummary", components={
-            "names": list(extra)}), static=True)
+            "names": list(extra), "values": np.array(list(extra.values()), np.float64),
+            "step": np.array([-1 if self._step is None else self._step], np.int64)}),
+            static=True)
 
     def _scalar(self, name: str, value: float) -> None:
+        """A point of a plotted quantity; others and NaN (no upload yet) are not drawn."""
         import rerun as rr
 
-        path = f"/metrics/{self.config.agent}/{name}"
-        if name not in self._series:
-            self._series.add(name)
-            self._log(path, rr.SeriesLines(names=[f"{name} {self.config.agent}"],
+        if name not in PLOTS or not np.isfinite(value):
+            return
+        path = f"/metrics/{name}/{self.config.agent}"
+        if path not in self._series:
+            self._series.add(path)
+            self._log(path, rr.SeriesLines(names=[f"agent {self.config.agent}"],
                                            colors=[color(self.config.agent)]), static=True)
         self._log(path, rr.Scalars([float(value)]))
 
 
 @dataclass(frozen=True)
 class RerunTarget:
-    """Where a driver records: a run folder, the run id, and an optional live viewer."""
+    """Where a driver records: a run folder (one file per process) or a .rrd file (the
+    simulator only: one process, one file), the run id, and an optional live viewer."""
 
     folder: Path
     run_id: str
     connect: str | None = None
     strict: bool = False
 
+    @property
+    def single_file(self) -> bool:
+        return Path(self.folder).suffix == ".rrd"
 
-def merge_recordings(files: list[Path], out_path: Path, run_id: str,
-                     agents: list[int] | None = None) -> Path:
-    """Join per-process files into one recording (`runs/ID/run.rrd`) with the default
-    blueprint for all agents. Files without a footer (a killed process) are read up to
-    their last whole message."""
-    import rerun as rr
 
+def step_times(files: list[Path]) -> dict[int, dict[int, float]]:
+    """agent -> step -> sim_time, read from the agents' /gp rows in `files`."""
     from planner.replay import read_chunks
 
-    chunks = []
+    out: dict[int, dict[int, float]] = {}
     for f in files:
-        chunks.extend(read_chunks(Path(f)))
-    if agents is None:
-        agents = sorted({int(c.entity_path.split("/")[2]) for c in chunks
-                         if c.entity_path.startswith("/agents/")})
-    out_path = Path(out_path)
-    tmp = out_path.with_suffix(".rrd.part")
-    rec = rr.RecordingStream(APP_ID, recording_id=run_id, send_properties=False)
-    rec.save(tmp, default_blueprint=blueprint(agents))
-    rec.send_chunks(chunks)
-    rec.flush()
-    rec.disconnect()
-    tmp.replace(out_path)
-    return out_path
+        for chunk in read_chunks(f):
+            parts = chunk.entity_path.strip("/").split("/")
+            if len(parts) != 3 or parts[0] != "agents" or parts[2] != "gp" \
+                    or not parts[1].isdigit():
+                continue
+            b = chunk.to_record_batch()
+            if "sim_time" not in b.schema.names:
+                continue
+            times = out.setdefault(int(parts[1]), {})
+            for k, t in zip(b.column("step").to_pylist(), b.column("sim_time").to_pylist(),
+                            strict=True):
+                if k is not None and t is not None:
+                    times[k] = t.total_seconds() if hasattr(t, "total_seconds") else t / 1e9
+    return out
 
 
-def log_scores(path: Path, run_id: str, scores: dict[int, dict[str, list[float]]]) -> Path:
-    """The truth-based metrics of a flown run (`gpht run` computes them after the fact,
-    since planners never see the truth), per agent and step, as /metrics/I/NAME in a
-    file of the run's recording."""
+def log_scores(path: Path, run_id: str, rec, folder: Path | None = None,
+               kind: str = "flight") -> Path:
+    """The truth-based figures of a flown run (`gpht run` computes them after the fact,
+    since planners never see the truth) as /metrics/Q/I per agent and step, and the
+    team's rmse, in one file of the run's recording. Each series is one `send_columns`
+    call, on both timelines: the sim_time of a step is read from the agents' files in
+    `folder` (0 where unknown); the team's step k is at the latest agent's time."""
     import rerun as rr
 
-    rec = _open_stream(Path(path), run_id, sorted(scores), None, False)
-    for agent, series in scores.items():
-        for name, values in series.items():
-            entity = f"/metrics/{agent}/{name}"
-            rec.log(entity, rr.SeriesLines(names=[f"{name} {agent}"], colors=[color(agent)]),
-                    static=True)
-            for k, v in enumerate(values):
-                rec.set_time("step", sequence=k)
-                rec.log(entity, rr.Scalars([float(v)]))
-    rec.flush()
-    rec.disconnect()
+    times = step_times(recording_files(folder)) if folder is not None else {}
+    stream = _open_stream(Path(path), run_id, sorted(a.agent for a in rec.agents), kind,
+                          None, False)
+
+    def series(entity: str, name: str, col, values: np.ndarray, t: np.ndarray) -> None:
+        stream.log(entity, rr.SeriesLines(names=[name], colors=[col]), static=True)
+        rr.send_columns(entity, indexes=[
+            rr.TimeColumn("step", sequence=np.arange(len(values))),
+            rr.TimeColumn("sim_time", duration=t)],
+            columns=rr.Scalars.columns(scalars=np.asarray(values, np.float64)),
+            recording=stream)
+
+    team_t: dict[int, float] = {}
+    for a in rec.agents:
+        t = np.array([times.get(a.agent, {}).get(k, 0.0) for k in range(len(a.rmse))])
+        for k, tk in enumerate(t):
+            team_t[k] = max(team_t.get(k, 0.0), float(tk))
+        series(f"/metrics/rmse/{a.agent}", f"agent {a.agent}", color(a.agent), a.rmse, t)
+        inside = np.cumsum(np.asarray(a.values, float) > rec.threshold)
+        series(f"/metrics/inside_count/{a.agent}", f"agent {a.agent}", color(a.agent),
+               inside[:len(t)], t[:len(inside)])
+    steps = min(len(a.rmse) for a in rec.agents)
+    team = np.mean([a.rmse[:steps] for a in rec.agents], axis=0)
+    series("/metrics/rmse/team", "team", TEAM_COLOR, team,
+           np.array([team_t[k] for k in range(steps)]))
+    stream.flush()
+    stream.disconnect()
     return Path(path)
 
 
 class FleetRecorder:
     """Records an in-process fleet (the offline simulator) the way a run's processes do:
-    `world.rrd` from the driver that knows the truth, and one file per agent."""
+    `world.rrd` from the driver that knows the truth and one file per agent, or, for a
+    .rrd target, all of it in that one file."""
 
     def __init__(self, target: RerunTarget, *, name: str, method: str, seed: int,
                  states: list[AgentState], truth: np.ndarray,
-                 metres_per_unit: float = 1.0, speed_m_s: float = 1.0) -> None:
+                 metres_per_unit: float = 1.0, speed_m_s: float = 1.0,
+                 field=None) -> None:
+        from planner import exposure
+
         ids = [a.config.agent for a in states]
         cfg = states[0].config
         lo, hi = float(np.min(truth)), float(np.max(truth))
+        self.target = target
         self.folder = Path(target.folder)
-        # A new simulated run replaces the folder's recordings (else its agents' files
-        # would be taken for resumed segments of the old run).
-        for old in [self.folder / RUN_FILE, *recording_files(self.folder)]:
-            old.unlink(missing_ok=True)
-        self.world = WorldLogger.open(self.folder, target.run_id, agents=ids,
-                                      connect=target.connect, strict=target.strict)
+        self._shared = None
+        if target.single_file:
+            self.folder.unlink(missing_ok=True)
+            self._shared = _open_stream(self.folder, target.run_id, ids, "sim", target.connect,
+                                        target.strict)
+        else:
+            # A new simulated run replaces the folder's recordings (else its agents' files
+            # would be taken for resumed segments of the old run).
+            for old in [self.folder / RUN_FILE, *recording_files(self.folder)]:
+                old.unlink(missing_ok=True)
+        self.world = WorldLogger.open(self.folder, target.run_id, agents=ids, kind="sim",
+                                      connect=target.connect, strict=target.strict,
+                                      rec=self._shared)
         self.world.log_config(name=name, method=method, seed=seed, threshold=cfg.threshold,
                               grid_shape=cfg.grid_shape, extent=cfg.extent, agents=len(ids))
         self.world.log_truth(truth, cfg.grid_shape, (lo, hi))
         self.agents = []
         for a in states:
             log = AgentLogger.open(self.folder, target.run_id, a.config, connect=target.connect,
-                                   strict=target.strict, agents=ids, value_range=(lo, hi))
+                                   strict=target.strict, agents=ids, value_range=(lo, hi),
+                                   kind="sim", rec=self._shared)
             log.log_start(a)
             self.agents.append(log)
         self._threshold = cfg.threshold
+        self._field = field
+        self._exposure = exposure
+        self._mpu, self._speed = metres_per_unit, speed_m_s
         self._seconds_per_unit = metres_per_unit / speed_m_s
         self._clock = np.zeros(len(states))
         self._last = [np.asarray(a.position, float) for a in states]
         self._inside = np.zeros(len(states))
         self._intensity = np.zeros(len(states))
+        self._path_exposure = np.zeros(len(states))
+        self._rmse = np.zeros(len(states))
 
     def log_step(self, i: int, state: AgentState, result: StepResult, *, true_value: float,
-                 rmse: float, l2_error: float) -> None:
-        """Agent i's step, with the metrics only the simulator can compute."""
+                 rmse: float, l2_error: float, leg: np.ndarray | None = None) -> None:
+        """Agent i's step, with the metrics only the simulator can compute; `leg`: the
+        points flown since the last step (from the last measurement, via-points
+        included), for the path exposure."""
         m = result.measurement
         here = np.array([m.x, m.y])
         self._clock[i] += float(np.hypot(*(here - self._last[i]))) * self._seconds_per_unit
@@ -618,21 +740,37 @@ class FleetRecorder:
         if true_value > self._threshold:
             self._inside[i] += 1
             self._intensity[i] += true_value
-        self.agents[i].log_step(state, result, sim_time=self._clock[i], metrics={
-            "rmse": rmse, "l2_error": l2_error, "inside_count": self._inside[i],
-            "inside_intensity": self._intensity[i]})
+        metrics = {"rmse": rmse, "l2_error": l2_error, "inside_count": self._inside[i],
+                   "inside_intensity": self._intensity[i]}
+        if self._field is not None and leg is not None:
+            self._path_exposure[i] += self._exposure.polyline(
+                self._field, leg, self._threshold, self._mpu, self._speed).path_exposure
+            metrics["path_exposure"] = self._path_exposure[i]
+        self.agents[i].log_step(state, result, sim_time=self._clock[i], metrics=metrics)
+        self._rmse[i] = rmse
+        if i == len(self.agents) - 1:  # the team's step is complete
+            self.world.log_team("rmse", float(np.mean(self._rmse)), result.step,
+                                float(np.max(self._clock)))
+            self.world.step_done()
 
     def files(self) -> list[Path]:
+        if self.target.single_file:
+            return [self.folder]
         return [self.folder / WORLD_FILE, *(agent_file(self.folder, log.config.agent)
                                             for log in self.agents)]
 
     def close(self, extras: list[dict[str, float]] | None = None) -> list[Path]:
         """Close every file; `extras` (per agent, the record's driver figures such as
-        exposure) are logged as final metrics so that replay prints the same table."""
+        exposure) are recorded as the agents' summaries so that replay prints the same
+        table."""
         for log, extra in zip(self.agents, extras or [{}] * len(self.agents), strict=True):
             log.log_summary(extra)
         for log in [self.world, *self.agents]:
             log.close()
+        if self._shared is not None:
+            self._shared.flush()
+            self._shared.disconnect()
+            self._shared = None
         return self.files()
 
 
@@ -641,8 +779,9 @@ class FleetRecorder:
 def add_rerun_flags(p) -> None:
     """`--rerun off|PATH` and `--rerun-connect URL` on an argparse parser."""
     p.add_argument("--rerun", default="off", metavar="off|PATH",
-                   help="record to Rerun: a run folder (one file per agent, merged into "
-                        "run.rrd) or a .rrd file; 'off' (default) records nothing")
+                   help="record to Rerun: a run folder (one file per process; open it with "
+                        "`rerun FOLDER`) or, for `gpht sim`, one .rrd file; 'off' (default) "
+                        "records nothing")
     p.add_argument("--rerun-connect", metavar="URL",
                    help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
 
@@ -659,37 +798,23 @@ def logger_from_args(args, run_id: str, config: AgentConfig, *, agents: list[int
             raise GphtError("--rerun-connect needs --rerun PATH (the files are always written)")
         return AgentLogger.open(Path("."), run_id, config, enabled=False)
     return AgentLogger.open(Path(args.rerun), run_id, config, connect=args.rerun_connect,
-                            agents=agents, value_range=value_range)
+                            agents=agents, value_range=value_range, kind="flight")
 
 
 def sim_target(args, s, method: str) -> RerunTarget | None:
-    """Where `gpht sim` records, from its flags; None when recording is off. A .rrd
-    PATH gets its per-agent files in a `NAME.parts` folder next to it."""
-    import time
-
+    """Where `gpht sim` records, from its flags; None when recording is off."""
     if str(args.rerun).lower() == "off":
         if args.rerun_connect:
             from planner.errors import GphtError
 
             raise GphtError("--rerun-connect needs --rerun PATH (the files are always written)")
         return None
-    path = Path(args.rerun)
-    folder = path.with_suffix(".parts") if path.suffix == ".rrd" else path
     run_id = f"{s.scenario['name']}-{method}-seed{s.scenario['seed']}-" + time.strftime(
         "%Y%m%d-%H%M%S")
-    return RerunTarget(folder, run_id, args.rerun_connect)
+    return RerunTarget(Path(args.rerun), run_id, args.rerun_connect)
 
 
 def finish_recording(target: RerunTarget, spec: str) -> Path:
-    """Merge a driver's per-process files: into `run.rrd` in the run folder, or into the
-    .rrd PATH the user named (then the parts folder is removed)."""
-    import shutil
-
-    folder = Path(target.folder)
-    files = recording_files(folder)
-    path = Path(spec)
-    if path.suffix == ".rrd":
-        merge_recordings(files, path, target.run_id)
-        shutil.rmtree(folder)
-        return path
-    return merge_recordings(files, folder / RUN_FILE, target.run_id)
+    """What a driver's recording is, to tell the user: the .rrd file or the run folder
+    (whose files the viewer and `gpht replay` open together)."""
+    return Path(target.folder)

@@ -51,13 +51,15 @@ def simulate(
         recorder = FleetRecorder(
             rerun, name=s.scenario["name"], method=method, seed=s.scenario["seed"],
             states=agents, truth=truth, speed_m_s=s.vehicle["speed_m_s"],
-            metres_per_unit=s.world["side_m"] / (s.domain["x"][1] - s.domain["x"][0]))
+            metres_per_unit=s.world["side_m"] / (s.domain["x"][1] - s.domain["x"][0]),
+            field=g)
     paths: list[list[np.ndarray]] = [[a.position.copy()] for a in agents]
     inbox: list = []
     for t in range(n_trn):
         outbox = []
         for i, a in enumerate(agents):
             point = a.plan[0]
+            leg_start = len(paths[i]) - 1
             paths[i].extend([*a.route, point])
             value = float(g(point))
             result = step(a, point, value, inbox)
@@ -67,7 +69,7 @@ def simulate(
             l2[i, t] = metrics.l2_error(truth, a.mean)
             if recorder:
                 recorder.log_step(i, a, result, true_value=value, rmse=rmse[i, t],
-                                  l2_error=l2[i, t])
+                                  l2_error=l2[i, t], leg=np.array(paths[i][leg_start:]))
         inbox = outbox
         if progress:
             progress(t + 1)
