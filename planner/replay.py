@@ -51,12 +51,12 @@ class ReplayError(Exception):
 
 def writer_version(path: Path) -> tuple[int, int, int]:
     """The rerun-sdk release that wrote `path`, from its file header ("RRF2", then the
-    version as major, minor, patch bytes after a zero byte)."""
+    version as major, minor, patch, build bytes, then the encoding options)."""
     with open(path, "rb") as f:
         head = f.read(12)
     if len(head) < 12 or head[:4] != b"RRF2":
         raise ReplayError(f"{path}: not an .rrd file")
-    return head[5], head[6], head[7]
+    return head[4], head[5], head[6]
 
 
 def read_chunks(path: Path) -> list:

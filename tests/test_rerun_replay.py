@@ -1,8 +1,10 @@
 """Recording with Rerun and replaying the files: real .rrd files, strict mode, no mocks.
 
-Log then replay gives back the same metrics in every sharing mode; a file cut short
-(bytes off the end, or a writer killed with SIGKILL) replays up to its last whole step;
-a tampered estimate is reported with its agent and step; `--rerun off` writes nothing.
+Log then replay gives back the same metrics in every sharing mode, bit for bit; a file
+cut short (bytes off the end, or a writer killed with SIGKILL) replays up to its last
+whole step; a tampered measurement is reported with its agent and step; `--rerun off`
+writes nothing; rows are batched into few chunks; every plot of the blueprint has data;
+the installed rerun-sdk is the release range the reader is tested on.
 """
 
 from __future__ import annotations
@@ -19,12 +21,12 @@ import rerun as rr
 from rerun.chunk import Chunk, RrdReader
 
 from planner import replay
+from planner.rerun_layout import RUN_KINDS, views
 from planner.rerun_log import (
+    BATCH_STEPS,
     AgentLogger,
     RerunTarget,
     agent_file,
-    finish_recording,
-    merge_recordings,
 )
 from planner.scenario import validate
 from planner.simulate import simulate
@@ -81,17 +83,87 @@ def test_log_then_replay_gives_the_same_metrics(tmp_path, mode):
     assert (priors > 0) == (mode == "average")
 
 
-def test_merged_file_replays_like_its_parts_and_holds_a_blueprint(tmp_path):
-    rec, target = record(tmp_path / "run", scenario("data"))
-    merged = finish_recording(target, str(tmp_path / "run"))
-    assert merged == tmp_path / "run" / "run.rrd"
-    reader = RrdReader(merged)
+def test_one_file_sim_replays_like_a_folder_and_holds_a_blueprint(tmp_path):
+    rec, _ = record(tmp_path / "one.rrd", scenario("data"))
+    assert [p.name for p in tmp_path.iterdir()] == ["one.rrd"]
+    reader = RrdReader(tmp_path / "one.rrd")
     assert [s.recording_id for s in reader.recordings()] == ["test-run"]
     assert reader.blueprints()
-    r = replay.replay(replay.load([merged]))
+    r = replay.replay(replay.load([tmp_path / "one.rrd"]))
     assert r.mismatches == [] and r.record.team() == rec.team()
-    # the folder now replays from run.rrd alone
-    assert replay.run_files([tmp_path / "run"]) == [merged]
+
+
+def test_rows_are_batched_into_few_chunks(tmp_path):
+    record(tmp_path, scenario("data", agents=2))
+    chunks = RrdReader(agent_file(tmp_path, 1)).stream().to_chunks()
+    per_entity: dict[str, int] = {}
+    for c in chunks:
+        if not c.is_static:
+            per_entity[c.entity_path] = per_entity.get(c.entity_path, 0) + 1
+    batches = -(-STEPS // BATCH_STEPS)
+    assert "/agents/1/estimate" in per_entity and "/metrics/rmse/1" in per_entity
+    # one chunk per entity and batch, not one per step
+    assert max(per_entity.values()) <= batches + 1 < STEPS
+
+
+def test_every_plot_and_map_of_the_blueprint_has_data(tmp_path):
+    record(tmp_path, scenario("average"))
+    paths = {c.entity_path for f in replay.run_files([tmp_path])
+             for c in replay.read_chunks(f)}
+    bp = views([1, 2, 3], "sim")
+
+    def leaves(node):
+        kids = getattr(node, "contents", None)
+        if isinstance(kids, (list, tuple)) and kids and not isinstance(kids[0], str):
+            assert all(leaves(k) for k in kids)  # no container without views: no empty cell
+            return [v for k in kids for v in leaves(k)]
+        return [node]
+
+    found = leaves(bp)
+    plots = [v for v in found if type(v).__name__ == "TimeSeriesView"]
+    assert len(plots) == len(RUN_KINDS["sim"])
+    for v in plots:
+        origin = str(v.origin)
+        assert any(p.startswith(origin + "/") for p in paths), origin
+    maps = [v for v in found if type(v).__name__ == "Spatial2DView"]
+    assert len(maps) == 3 * 3 + 1
+    for i in (1, 2, 3):
+        for leaf in ("estimate", "sigma", "hot", "circles", "position", "trail",
+                     "measurements"):
+            assert f"/agents/{i}/{leaf}" in paths
+
+
+def test_estimate_is_a_float32_field_image_with_a_named_colormap(tmp_path):
+    record(tmp_path, scenario("none", agents=1))
+    chunks = RrdReader(agent_file(tmp_path, 1)).stream().to_chunks()
+    est = next(c for c in chunks if c.entity_path == "/agents/1/estimate")
+    b = est.to_record_batch()
+    fmt = b.column("DepthImage:format")[0].values[0].as_py()
+    assert (fmt["width"], fmt["height"]) == (24, 24)
+    assert fmt["channel_datatype"] == rr.encodings.ChannelDatatype.F32.value
+    assert b.column("DepthImage:colormap")[0].values[0].as_py() == \
+        rr.components.Colormap.Viridis.value
+    lo, hi = b.column("DepthImage:depth_range")[0].values[0].as_py()
+    assert lo < hi
+
+
+def test_installed_rerun_is_the_release_range_the_reader_is_tested_on(tmp_path):
+    import re
+    import tomllib
+
+    record(tmp_path, scenario("none", agents=1))
+    (lo_major, lo_minor), (hi_major, hi_minor) = replay.TESTED_RERUN
+    written = replay.writer_version(agent_file(tmp_path, 1))
+    installed = tuple(int(v) for v in rr.__version__.split(".")[:2])
+    for version in (written[:2], installed):
+        assert (lo_major, lo_minor) <= version < (hi_major, hi_minor), (
+            f"rerun-sdk {version} writes files the replay reader was not tested on; "
+            "test replay on it and widen TESTED_RERUN and the pin in pyproject.toml")
+    deps = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["dependencies"]
+    pin = next(d for d in deps if d.startswith("rerun-sdk"))
+    bounds = dict(re.findall(r"(>=|<)\s*([\d.]+)", pin))
+    assert tuple(map(int, bounds[">="].split(".")[:2])) == (lo_major, lo_minor)
+    assert tuple(map(int, bounds["<"].split(".")[:2])) == (hi_major, hi_minor)
 
 
 def _cut(src: Path, dst: Path, keep: int) -> Path:
@@ -194,23 +266,18 @@ def test_file_of_a_killed_writer_replays(tmp_path):
 
 
 def _tamper(src: Path, dst: Path, entity: str, step: int, run_id: str) -> None:
-    """Rewrite `src` into `dst` with one float64 of the estimate image at `step` changed."""
+    """Rewrite `src` into `dst` with the first measurement value of the gp row at `step`
+    changed by 1e-6."""
     chunks = []
+    name = "GphtStep:value"
     for c in RrdReader(src).stream().to_chunks():
         b = c.to_record_batch()
         if c.entity_path == entity and step in b.column("step").to_pylist():
             row = b.column("step").to_pylist().index(step)
-            i = b.schema.get_field_index("DepthImage:buffer")
-            col = b.column(i)
-            inner = col.values
-            data = np.array(inner.values.to_numpy(zero_copy_only=False), dtype=np.uint8)
-            start = inner.offsets[col.offsets[row].as_py()].as_py()
-            pixels = data[start:start + 8 * 10].view(np.float64)
-            pixels[3] += 1e-6
-            new_inner = pa.ListArray.from_arrays(inner.offsets, pa.array(data, pa.uint8()),
-                                                 type=inner.type)
-            new_col = pa.ListArray.from_arrays(col.offsets, new_inner, type=col.type)
-            b = b.set_column(i, b.schema.field(i), new_col)
+            i = b.schema.get_field_index(name)
+            cells = b.column(i).to_pylist()
+            cells[row] = [cells[row][0] + 1e-6, *cells[row][1:]]
+            b = b.set_column(i, b.schema.field(i), pa.array(cells, type=b.column(i).type))
             c = Chunk.from_record_batch(b, entity_path=entity)[0]
         chunks.append(c)
     rec = rr.RecordingStream("gpht", recording_id=run_id, send_properties=False)
@@ -219,14 +286,15 @@ def _tamper(src: Path, dst: Path, entity: str, step: int, run_id: str) -> None:
     rec.disconnect()
 
 
-def test_tampered_estimate_is_reported_with_agent_and_step(tmp_path, capsys):
+def test_tampered_measurement_is_reported_with_agent_and_step(tmp_path, capsys):
     record(tmp_path / "run", scenario("data", agents=2))
     files = [tmp_path / "run" / "world.rrd", agent_file(tmp_path / "run", 1),
              tmp_path / "agent-2-tampered.rrd"]
-    _tamper(agent_file(tmp_path / "run", 2), files[2], "/agents/2/estimate", 6, "test-run")
+    _tamper(agent_file(tmp_path / "run", 2), files[2], "/agents/2/gp", 6, "test-run")
     r = replay.replay(replay.load(files))
     assert [(m.agent, m.step) for m in r.mismatches] == [(2, 6)]
-    assert abs(r.mismatches[0].max_diff - 1e-6) < 1e-9
+    # against the rounded image the difference is below its step: the digest caught it
+    assert r.mismatches[0].max_diff < 0.01
 
     status, _, err = gpht(capsys, "replay", *files, "--out", tmp_path / "figs")
     assert status == 3, err
@@ -238,8 +306,8 @@ def test_cli_sim_records_and_replay_prints_the_same_table(tmp_path, small_config
     run_dir = tmp_path / "runs" / "one"
     status, sim_out, err = gpht(capsys, "sim", "--config", small_config, "--rerun", run_dir)
     assert status == 0, err
-    assert {p.name for p in run_dir.glob("*.rrd")} == {
-        "world.rrd", "agent-1.rrd", "agent-2.rrd", "run.rrd"}
+    assert {p.name for p in run_dir.glob("*.rrd")} == {"world.rrd", "agent-1.rrd",
+                                                        "agent-2.rrd"}
     status, rep_out, err = gpht(capsys, "replay", run_dir)
     assert status == 0, err
     table = lambda text: [ln for ln in text.splitlines() if ln.startswith(("│", "┃"))]  # noqa: E731
@@ -295,19 +363,6 @@ def test_strict_mode_turns_a_malformed_log_call_into_an_error(tmp_path):
     log.close()
 
 
-def test_merge_recordings_of_a_footerless_part(tmp_path):
-    rmse = _planner_like(tmp_path / "run", STEPS)
-    part = agent_file(tmp_path / "run", 1)
-    _cut(part, part, int(part.stat().st_size * 0.5))
-    merged = merge_recordings(sorted((tmp_path / "run").glob("*.rrd")), tmp_path / "m.rrd",
-                              "planner")
-    assert RrdReader(merged).blueprints()
-    r = replay.replay(replay.load([merged]))
-    last = r.last_whole[1]
-    assert 0 < last < STEPS - 2 and r.mismatches == [] and r.has_truth
-    np.testing.assert_array_equal(r.record.agents[0].rmse, rmse[: last + 1])
-
-
 def _free_port() -> int:
     import socket
 
@@ -359,6 +414,21 @@ def test_rerun_connect_tees_to_a_viewer_and_the_stream_replays(tmp_path):
     for files in ([tmp_path / "run"], [received]):
         r = replay.replay(replay.load(files))
         assert r.mismatches == [] and r.record.team() == rec.team()
+    # the viewer got the same blueprint as the files hold
+    live, stored = (_views(RrdReader(f)) for f in (received, agent_file(tmp_path / "run", 1)))
+    assert live == stored and "agent 1: estimate" in live and "rmse [field units]" in live
+
+
+def _views(reader) -> set[str]:
+    """The view names of the blueprints in a file."""
+    names = set()
+    for bp in reader.blueprints():
+        for c in reader.stream(store=bp).to_chunks():
+            b = c.to_record_batch()
+            if "ViewBlueprint:display_name" in b.schema.names:
+                names.update(v for v in b.column("ViewBlueprint:display_name").to_pylist()
+                             for v in (v or []))
+    return names
 
 
 def test_rerun_connect_to_no_viewer_is_a_one_line_error(tmp_path, small_config, capsys):
@@ -394,5 +464,27 @@ def test_a_restarted_planner_writes_a_segment_that_replays_on(tmp_path):
         w.log_truth(truth, (24, 24))
     r = replay.replay(replay.load([tmp_path]))
     assert r.mismatches == [] and r.last_whole[1] == STEPS - 1
-    np.testing.assert_allclose(r.record.agents[0].rmse, rmse, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(r.record.agents[0].rmse, rmse)
     assert len(r.record.agents[0].executed) == STEPS
+
+
+def _events(files: list[Path]) -> list[str]:
+    return [body for f in files for c in replay.read_chunks(f) if c.entity_path.startswith(
+        "/events/") for body in c.to_record_batch().column("TextLog:text").to_pylist()
+        for body in (body or [])]
+
+
+def test_events_name_their_agent_and_have_one_wording_per_kind(tmp_path):
+    from planner.agent import AgentConfig
+
+    record(tmp_path / "sim", scenario("data"))
+    bodies = _events(replay.run_files([tmp_path / "sim"]))
+    peers = [b for b in bodies if "peers:" in b]
+    assert peers and all(b.startswith("agent ") and "peers: met agent(s) " in b for b in peers)
+    # A driver reporting a step's events itself (the planner does, to its store) does not
+    # put a second wording in the recording; its other events go in.
+    cfg = AgentConfig.from_scenario(scenario("none", agents=1), 1)
+    with AgentLogger.open(tmp_path / "plan", "p", cfg, strict=True) as log:
+        log.log_event("peers", "met 2", step=0)
+        log.log_event("upload", "initial: 14 waypoints", step=0)
+    assert _events([agent_file(tmp_path / "plan", 1)]) == ["agent 1  upload: initial: 14 waypoints"]
