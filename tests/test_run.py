@@ -93,7 +93,7 @@ def test_run_agrees_with_the_offline_sim(parity_config, tmp_path, personality, m
         assert "reorder" in kinds
     # Every planner recorded to Rerun; replaying the run folder from those files alone
     # re-runs each GP, matches every logged estimate and gives back the run's figures.
-    assert (out / "run.rrd").exists() and (out / "world.rrd").exists()
+    assert (out / "world.rrd").exists() and not (out / "run.rrd").exists()  # no merged copy
     rp = gpht("replay", out, "--out", tmp_path / "replay")
     assert rp.returncode == 0, rp.stdout + rp.stderr
     replayed = json.loads((tmp_path / "replay" / "summary.json").read_text())
