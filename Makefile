@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench lint clean
+.PHONY: run test bench lint clean viewer-deps readme-shot
 
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
@@ -19,9 +19,26 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/gpht run --config missions/paper.toml
 
-test: $(STAMP)
+test: $(STAMP) viewer-deps
 	$(BIN)/ruff check planner vehicle_io sim_stub tests bench
 	$(BIN)/pytest -q
+
+# The viewer test renders the real Rerun viewer under Xvfb with Mesa's software Vulkan.
+# Installed here when missing and root; otherwise that test skips and says why.
+viewer-deps:
+	@if ! command -v Xvfb >/dev/null || ! ls /usr/share/vulkan/icd.d/lvp_icd*.json >/dev/null 2>&1; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+	      xvfb mesa-vulkan-drivers libvulkan1 >/dev/null \
+	    || echo "viewer-deps: could not install xvfb and mesa-vulkan-drivers; the viewer test will skip"; \
+	  else echo "viewer-deps: xvfb and mesa-vulkan-drivers missing (needs root); the viewer test will skip"; fi; \
+	fi
+
+# README's screenshot: a fresh default run, rendered by the real viewer at its last step.
+readme-shot: $(STAMP) viewer-deps
+	rm -rf runs/readme-shot
+	$(BIN)/gpht run --config missions/paper.toml --out runs/readme-shot
+	$(BIN)/python -m planner.rerun_shot runs/readme-shot docs/figures/rerun-blueprint.png --width 1600
 
 bench: $(STAMP)
 	$(BIN)/python -m bench

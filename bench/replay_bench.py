@@ -1,6 +1,8 @@
-"""Rerun recording and replay on the paper's scenario (4 agents x 100 steps): what
-recording costs the offline sim, the file size, the merge, and `gpht replay` against
-its 10 s target. Each figure is measured in a fresh child process."""
+"""Rerun recording and replay on the paper scenario (4 agents x 100 steps): what
+recording costs the offline sim, the size and chunk count of the default run's files
+(`gpht run --config missions/paper.toml`) against 3 MB per agent per 100 steps, and
+`gpht replay` of that run against its 10 s target. Each figure is measured in a fresh
+child process."""
 
 from __future__ import annotations
 
@@ -14,64 +16,81 @@ from pathlib import Path
 
 from bench.report import line
 
+REPO = Path(__file__).resolve().parent.parent
 CONFIG = "missions/paper.toml"
+MB_PER_AGENT_100 = 3.0
 
 _RECORD = """
 import json, sys, time
 from pathlib import Path
 from planner.scenario import load
 from planner.simulate import simulate
-from planner.rerun_log import RerunTarget, finish_recording
+from planner.rerun_log import RerunTarget
 s = load(sys.argv[1])
-folder = Path(sys.argv[2])
 t = time.perf_counter(); simulate(s); off = time.perf_counter() - t
-target = RerunTarget(folder, "bench")
-t = time.perf_counter(); simulate(s, rerun=target); on = time.perf_counter() - t
-t = time.perf_counter(); finish_recording(target, str(folder)); merge = time.perf_counter() - t
-parts = sum(f.stat().st_size for f in folder.glob("*.rrd") if f.name != "run.rrd")
-print(json.dumps({"off": off, "on": on, "merge": merge, "mb": parts / 1e6}))
+t = time.perf_counter(); simulate(s, rerun=RerunTarget(Path(sys.argv[2]), "bench"))
+on = time.perf_counter() - t
+print(json.dumps({"off": off, "on": on}))
 """
 
-_CORE = """
-import json, sys, time
+_FILES = """
+import json, sys, warnings
 from pathlib import Path
-from planner import replay
-t = time.perf_counter(); run = replay.load([Path(sys.argv[1])]); load = time.perf_counter() - t
-t = time.perf_counter(); r = replay.replay(run); check = time.perf_counter() - t
-print(json.dumps({"load": load, "check": check, "checked": r.checked,
-                  "mismatches": len(r.mismatches)}))
+from rerun.chunk import RrdReader
+from planner.replay import load
+warnings.simplefilter("ignore")
+folder = Path(sys.argv[1])
+run = load([folder])
+steps = {i: a.last_whole_step() + 1 for i, a in run.agents.items()}
+files = {f.name: (f.stat().st_size, len(RrdReader(f).stream().to_chunks()))
+         for f in sorted(folder.glob("*.rrd"))}
+print(json.dumps({"steps": steps, "files": files}))
 """
 
 
 def _child(code: str, *args: str) -> dict:
     out = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
-                         check=True, timeout=600)
+                         check=True, timeout=600, cwd=REPO)
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _gpht(*args: str) -> tuple[subprocess.CompletedProcess, float]:
+    t = time.perf_counter()
+    out = subprocess.run([sys.executable, "-m", "planner.cli", *args], capture_output=True,
+                         text=True, timeout=900, cwd=REPO)
+    return out, time.perf_counter() - t
 
 
 def run() -> None:
     with tempfile.TemporaryDirectory() as tmp:
-        folder = Path(tmp) / "run"
-        r = _child(_RECORD, CONFIG, str(folder))
+        r = _child(_RECORD, CONFIG, str(Path(tmp) / "sim"))
         line("paper sim with Rerun recording (4 x 100 steps)", f"{r['on']:.2f} s",
-             f"without {r['off']:.2f} s; {r['mb']:.0f} MB in 5 files (target < 3 s extra)",
-             ok=r["on"] - r["off"] < 3)
-        line("merge into run.rrd", f"{r['merge']:.2f} s", "target < 5 s", ok=r["merge"] < 5)
+             f"without {r['off']:.2f} s (target < 3 s extra)", ok=r["on"] - r["off"] < 3)
 
-        c = _child(_CORE, str(folder))
-        line("replay check: read files, re-run 4 GPs, compare", f"{c['load'] + c['check']:.2f} s",
-             f"read {c['load']:.2f} s, {c['checked']} estimates checked, "
-             f"{c['mismatches']} mismatches (target < 10 s)",
-             ok=c["load"] + c["check"] < 10 and c["mismatches"] == 0)
+        folder = Path(tmp) / "run"
+        out, _ = _gpht("run", "--config", CONFIG, "--out", str(folder))
+        if out.returncode != 0:
+            line("gpht run for the recording figures", f"exit {out.returncode}",
+                 out.stderr.strip()[-80:], ok=False)
+            return
+        f = _child(_FILES, str(folder))
+        agents = {n: v for n, v in f["files"].items() if n.startswith("agent-")}
+        per100 = [size / 1e6 / (f["steps"][n.split("-")[1].split(".")[0]] / 100)
+                  for n, (size, _) in agents.items()]
+        total = sum(size for size, _ in f["files"].values()) / 1e6
+        chunks = [c for _, c in agents.values()]
+        line("default run's recording, per agent per 100 steps", f"{max(per100):.2f} MB",
+             f"agents {min(per100):.2f}-{max(per100):.2f} MB, {len(f['files'])} files "
+             f"{total:.1f} MB in all, no merged copy (target <= {MB_PER_AGENT_100:g} MB)",
+             ok=max(per100) <= MB_PER_AGENT_100)
+        line("its chunks per agent file", f"{max(chunks)}",
+             f"{min(chunks)}-{max(chunks)}: one per entity and batch, not per step "
+             "(printed)", ok=True)
 
-        t = time.perf_counter()
-        out = subprocess.run([sys.executable, "-m", "planner.cli", "replay", str(folder),
-                              "--out", str(Path(tmp) / "figs")], capture_output=True,
-                             text=True, timeout=600)
-        dt = time.perf_counter() - t
+        out, dt = _gpht("replay", str(folder), "--out", str(Path(tmp) / "figs"))
         load = os.getloadavg()[0]
-        line("gpht replay of a default run (table + figures)", f"{dt:.2f} s",
-             f"whole command, start-up included (target < 10 s); load average {load:.1f} "
-             f"on {os.cpu_count()} CPUs"
+        line("gpht replay of the default run (table + figures)", f"{dt:.2f} s",
+             f"every step checked bit for bit, start-up included (target < 10 s); load "
+             f"average {load:.1f} on {os.cpu_count()} CPUs"
              if out.returncode == 0 else f"exit {out.returncode}: {out.stderr.strip()[-80:]}",
              ok=out.returncode == 0 and dt < 10)

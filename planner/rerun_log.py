@@ -501,7 +501,7 @@ class AgentLogger(_Logger):
             np.ascontiguousarray(sigma), colormap=SIGMA_COLORMAP, depth_range=[0.0, c.alpha],
             magnification_filter="Linear"))
         self._log(f"{root}/hot", rr.LineStrips2D(hot_outline(state.binary_map, c.grid_shape),
-                                                 colors=[HOT_COLOR], radii=0.35))
+                                                 colors=[HOT_COLOR], radii=0.6))
         self._log(f"{root}/circles", rr.LineStrips2D(
             circle_strips(state.circles, c.grid_shape, c.extent), colors=[CIRCLE_COLOR],
             radii=0.3))
