@@ -27,10 +27,12 @@ from planner.scenario import load
 from planner.simulate import simulate
 from planner.rerun_log import RerunTarget
 s = load(sys.argv[1])
-t = time.perf_counter(); simulate(s); off = time.perf_counter() - t
-t = time.perf_counter(); simulate(s, rerun=RerunTarget(Path(sys.argv[2]), "bench"))
-on = time.perf_counter() - t
-print(json.dumps({"off": off, "on": on}))
+t, c = time.perf_counter(), time.process_time(); simulate(s)
+off, cpu_off = time.perf_counter() - t, time.process_time() - c
+t, c = time.perf_counter(), time.process_time()
+simulate(s, rerun=RerunTarget(Path(sys.argv[2]), "bench"))
+on, cpu_on = time.perf_counter() - t, time.process_time() - c
+print(json.dumps({"off": off, "on": on, "cpu_off": cpu_off, "cpu_on": cpu_on}))
 """
 
 _FILES = """
@@ -65,7 +67,8 @@ def run() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         r = _child(_RECORD, CONFIG, str(Path(tmp) / "sim"))
         line("paper sim with Rerun recording (4 x 100 steps)", f"{r['on']:.2f} s",
-             f"without {r['off']:.2f} s (target < 3 s extra)", ok=r["on"] - r["off"] < 3)
+             f"without {r['off']:.2f} s; CPU {r['cpu_on']:.2f} s vs {r['cpu_off']:.2f} s, all "
+             "threads (target < 3 s extra)", ok=r["on"] - r["off"] < 3)
 
         folder = Path(tmp) / "run"
         out, _ = _gpht("run", "--config", CONFIG, "--out", str(folder))

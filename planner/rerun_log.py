@@ -359,6 +359,7 @@ class AgentLogger(_Logger):
         self._prior_version = 0  # the prior last logged: state.prior_version ...
         self._prior_obj: Any = None  # ... or, for agents without it, the GP's prior object
         self._step: int | None = None
+        self._last: dict[str, Any] = {}  # what `_changed` compares with
         if config is not None:
             self._grid_shape = config.grid_shape
         if rec is not None:
@@ -500,11 +501,26 @@ class AgentLogger(_Logger):
         self._log(f"{root}/sigma", rr.DepthImage(
             np.ascontiguousarray(sigma), colormap=SIGMA_COLORMAP, depth_range=[0.0, c.alpha],
             magnification_filter="Linear"))
-        self._log(f"{root}/hot", rr.LineStrips2D(hot_outline(state.binary_map, c.grid_shape),
-                                                 colors=[HOT_COLOR], radii=0.6))
-        self._log(f"{root}/circles", rr.LineStrips2D(
-            circle_strips(state.circles, c.grid_shape, c.extent), colors=[CIRCLE_COLOR],
-            radii=0.3))
+        # The map and circles change only when the estimate crosses the threshold
+        # somewhere new: logged then, and shown as they were in between.
+        hot = None if state.binary_map is None else np.asarray(state.binary_map, np.uint8)
+        if self._changed("hot", hot):
+            self._log(f"{root}/hot", rr.LineStrips2D(hot_outline(hot, c.grid_shape),
+                                                     colors=[HOT_COLOR], radii=0.6))
+        circles = np.asarray(state.circles, np.float64).reshape(-1, 3)
+        if self._changed("circles", circles):
+            self._log(f"{root}/circles", rr.LineStrips2D(
+                circle_strips(circles, c.grid_shape, c.extent), colors=[CIRCLE_COLOR],
+                radii=0.3))
+
+    def _changed(self, name: str, value: np.ndarray | None) -> bool:
+        """Whether `value` differs from the one last logged under `name` (and keep it)."""
+        last = self._last.get(name, False)
+        if last is not False and (value is None and last is None or value is not None and
+                                  last is not None and np.array_equal(value, last)):
+            return False
+        self._last[name] = None if value is None else value.copy()
+        return True
 
     def _log_vehicle(self, state: AgentState) -> None:
         """Position, short trail, remaining plan and the own measurements so far."""
