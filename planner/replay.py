@@ -204,17 +204,19 @@ def load(paths: list[Path]) -> RunLog:
             if parts[0] not in ("agents", "metrics") or len(parts) != 3:
                 continue
             b = chunk.to_record_batch()
-            if parts[0] == "metrics":  # /metrics/QUANTITY/AGENT
-                a = agent(parts[2])
+            if parts[0] == "metrics":  # /metrics/QUANTITY/AGENT (older: /metrics/AGENT/Q)
+                quantity, who = parts[1:] if not parts[1].isdigit() else parts[:0:-1]
+                a = agent(who)
                 if a is not None:
-                    _read_metrics(a, parts[1], b)
+                    _read_metrics(a, quantity, b)
                 continue
             a, leaf = agent(parts[1]), parts[2]
             if a is None:
                 continue
             if leaf == "config":
                 a.config.update(_static_values(b, "GphtConfig"))
-            elif leaf == "summary" and "GphtSummary:names" in b.schema.names:
+            elif leaf == "summary" and "GphtSummary:values" in b.schema.names:
+                # (older files held names only, their values being metrics)
                 names = b.column("GphtSummary:names")[0].values.to_pylist()
                 values = _array(b.column("GphtSummary:values")[0])
                 a.summary = dict(zip(names, map(float, values), strict=True))

@@ -95,7 +95,8 @@ def default_run(tmp_path_factory) -> Path:
                     "xvfb and mesa-vulkan-drivers when run as root")
     out = tmp_path_factory.mktemp("default") / "run"
     r = subprocess.run([sys.executable, "-m", "planner.cli", "run", "--config",
-                        str(REPO / "missions/paper.toml"), "--out", str(out)], capture_output=True, text=True, timeout=400, cwd=REPO)
+                        str(REPO / "missions/paper.toml"), "--out", str(out)],
+                       capture_output=True, text=True, timeout=400, cwd=REPO)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     return out
 
