@@ -11,7 +11,9 @@ table and draw their figures.
 A step counts as whole when its `/agents/I/gp` row is in the files, and every earlier
 step is too; an agent replays up to its last whole step. A restarted planner writes a
 new segment (`agent-I.rK.rrd`) whose first row restates the GP (`rebase`); replay checks
-that it restates what it already has and goes on from there.
+that it restates what it already has and goes on from there. Steps lost with a killed
+writer's last batch end the replay there: after such a gap the restated GP could only be
+rebuilt equal to rounding (a prior set in the gap), not proven bit for bit.
 
 The reader is rerun-sdk's; TESTED_RERUN is the release range it is tested on (pinned in
 pyproject.toml), and `writer_version` reads which release wrote a file.

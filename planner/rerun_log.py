@@ -32,10 +32,12 @@ order dependent), the prior-mean grid if the step changed it (`average` mode), t
 circles, the counters, and a digest of the float64 estimate after the step. Everything
 replay needs is in that one row, so a file cut anywhere holds a step whole or not at all.
 
-Rows are written in batches: a logger flushes every BATCH_STEPS steps or BATCH_SECONDS
-seconds, whichever comes first, so each entity gets one chunk per batch rather than one
-per step (chunks carry their schema; per-step chunks were most of a file). A killed
-process loses at most its last batch from the recording; its store keeps everything.
+Rows are written in batches: a logger flushes after its first step, then every
+BATCH_STEPS steps or BATCH_SECONDS seconds, whichever comes first, so each entity gets
+one chunk per batch rather than one per step (chunks carry their schema; per-step chunks
+were most of a file). A killed process loses at most its last batch from the recording
+(its store keeps everything): replay then stops at that gap, and the steps a restarted
+planner records after it are not replayed.
 
 A restarted planner never overwrites its predecessor's file: it writes the next
 segment `agent-I.rK.rrd`, whose first row restates the whole GP (`rebase`).
@@ -190,6 +192,7 @@ class _Logger:
         self._flush_failed = False
         self._grid_shape: tuple[int, int] | None = None
         self._pending = 0
+        self._steps_logged = 0
         self._last_flush = time.monotonic()
         self._series: set[str] = set()  # entities whose SeriesLines style is logged
 
@@ -205,9 +208,11 @@ class _Logger:
         self._rec.set_time("sim_time", duration=float(sim_time))
 
     def _step_done(self) -> None:
-        """Write the batch when it is BATCH_STEPS steps or BATCH_SECONDS old."""
+        """Write the batch when it is BATCH_STEPS steps or BATCH_SECONDS old; the first
+        step at once, so that a file replays as soon as it has one."""
         self._pending += 1
-        if self._pending >= BATCH_STEPS or \
+        self._steps_logged += 1
+        if self._steps_logged == 1 or self._pending >= BATCH_STEPS or \
                 time.monotonic() - self._last_flush >= BATCH_SECONDS:
             self.flush()
 
