@@ -181,8 +181,8 @@ def cmd_run(args) -> int:
         for i, p in enumerate(planners, start=1):
             if p.returncode != 0:
                 lines = (out / f"agent-{i}.log").read_text().strip().splitlines()
-                failures.append(f"agent {i}: exit {p.returncode}: "
-                                f"{lines[-1] if lines else 'no output'}")
+                last = lines[-1].removeprefix("gpht: error: ") if lines else "no output"
+                failures.append(f"agent {i}: exit {p.returncode}: {last}")
     except KeyboardInterrupt:
         group.stop_all()
         console.print(f"interrupted; stopped every process; partial run in {out}")

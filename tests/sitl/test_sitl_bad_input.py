@@ -109,11 +109,14 @@ def test_never_armable_names_the_prearm_text(cfg, tmp_path):
             pytest.fail("ArduCopter SITL not found")
         pytest.skip("ArduCopter SITL not found (see docs/sitl.md)")
     binary, parm = found
-    # A battery that never reaches the arming voltage: a pre-arm check that never passes.
+    # A throttle failsafe above the throttle stick's resting PWM (1000): a pre-arm check
+    # that never passes.
     bad = tmp_path / "copter.parm"
-    bad.write_text(parm.read_text() + "\nBATT_ARM_VOLT 30\n")
+    bad.write_text(parm.read_text() + "\nFS_THR_ENABLE 1\nFS_THR_VALUE 1100\n")
     r = gpht_run("--config", cfg, "--sitl", binary, "--sitl-defaults", bad, "--speedup", 5,
                  "--arm-timeout", 15, "--out", tmp_path / "run", timeout=240)
     line = one_line_error(r)
-    assert "not armable" in line and "PreArm:" in line, line
+    # ArduCopter 4.7 answers an arming command with "Arm: <check>" and repeats the
+    # failing checks as "PreArm: <check>" every 30 s; the line carries the last of them.
+    assert "not armable" in line and "Arm: Radio failsafe on" in line, line
     assert not children_alive(tmp_path)

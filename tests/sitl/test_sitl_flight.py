@@ -126,8 +126,11 @@ def test_team_of_four_with_sharing(autopilot, tmp_path):
             else ["--sitl-px4", str(sitl.found_px4())])
     if autopilot == "ardupilot":
         flag.insert(2, "--sitl-defaults")
+    # ArduCopter SITL runs in lockstep (a slow machine only slows it down); PX4's SIH runs
+    # against the clock, and four at a high speedup starve each other's sensors on 2 cores.
+    speedup = "10" if autopilot == "ardupilot" else "3"
     r = subprocess.run([sys.executable, "-m", "planner.cli", "run", "--config", str(cfg), *flag,
-                        "--speedup", "10", "--out", str(out), "--timeout", "600"],
+                        "--speedup", speedup, "--out", str(out), "--timeout", "600"],
                        capture_output=True, text=True, timeout=800, cwd=REPO)
     assert r.returncode == 0, r.stdout + r.stderr
     summary = json.loads((out / "summary.json").read_text())
