@@ -51,6 +51,11 @@ def add_parser(sub) -> None:
                    help="stub: drop probability per packet and direction")
     p.add_argument("--latency", type=float, default=0.0, metavar="MS",
                    help="stub: delay per packet and direction")
+    p.add_argument("--jitter", type=float, default=0.0, metavar="MS",
+                   help="stub: extra delay drawn uniformly from 0..MS per packet and "
+                        "direction, so that packets reorder")
+    p.add_argument("--duplicate", type=float, default=0.0, metavar="P",
+                   help="stub: probability that a packet is delivered twice, each direction")
     p.add_argument("--timeout", type=float, default=600.0, help="wall seconds for the run")
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing key file for the stub and every planner")
@@ -219,10 +224,11 @@ def start_stub(args, s: Scenario, out: Path, group: ProcessGroup, stub_keys: lis
     stub = group.start(gpht_command(
         "stub", "--config", s.path, "--vehicles", n, "--port", vehicle_ports[0],
         "--speedup", args.speedup, "--personality", args.personality,
-        "--loss", args.loss, "--latency", args.latency, *stub_keys,
+        "--loss", args.loss, "--latency", args.latency, "--jitter", args.jitter,
+        "--duplicate", args.duplicate, *stub_keys,
         "--truth-log", out / "truth.jsonl"), stub_log)
     try:
-        wait_for_line(stub, stub_log, "stub ready", 30.0)
+        wait_for_line(stub, stub_log, "stub ready", 90.0)  # imports are slow on a busy machine
     except RuntimeError as exc:
         raise GphtError(f"stub did not start: {exc}") from None
     return [stub], [["--connect", f"udpout:127.0.0.1:{p}"] for p in vehicle_ports]

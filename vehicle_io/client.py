@@ -60,6 +60,7 @@ NAN = math.nan
 # Re-sends of an unacknowledged command. MAVSDK uses 3; at 20% loss each way a command
 # then fails 1.7% of the time, so one lost ACK in a long flight is near certain.
 COMMAND_RETRIES = 6
+RATES_RETRY_S = 5.0  # how often the streams are asked for again while they do not come
 HOME_REQUEST_S = 2.0  # how often HOME_POSITION is asked for until it comes (MAVSDK: 2 s)
 ARM_TIMEOUT_S = 60.0  # how long pre-arm refusals are waited out
 ARM_RETRY_S = 1.0
@@ -83,6 +84,7 @@ class Vehicle:
         self.telemetry = Telemetry(target_system, self.autopilot, sensor_name)
         self._events: list[Event] = []
         self.rate_errors: list[str] = []  # SET_MESSAGE_INTERVAL requests the vehicle refused
+        self.rates_hz: dict[int, float] = DEFAULT_RATES_HZ
         self.telemetry.update(heartbeat)
 
     # --- connection ----------------------------------------------------------------------
@@ -121,8 +123,13 @@ class Vehicle:
         v = cls(link, target_system, hb, sensor_name)
         for msg in early:
             v._dispatch(msg)
+        v.rates_hz = DEFAULT_RATES_HZ if rates_hz is None else rates_hz
         try:
-            v.request_rates(DEFAULT_RATES_HZ if rates_hz is None else rates_hz)
+            v.request_rates(v.rates_hz)
+        except CommandError as e:
+            # Heard, but not answering yet (an autopilot still starting on a busy
+            # machine): `wait_ready` asks again until the streams come.
+            v.rate_errors.append(str(e))
         except VehicleIOError:
             link.close()
             raise
@@ -228,13 +235,20 @@ class Vehicle:
         does): ArduPilot sends it once when home is set and otherwise only on request,
         and a request made before home was set is answered with nothing."""
         next_request = 0.0
+        next_rates = time.monotonic() + RATES_RETRY_S
 
         def ready(t: Telemetry) -> bool:
-            nonlocal next_request
+            nonlocal next_request, next_rates
             now = time.monotonic()
             if t.home is None and now >= next_request:
                 next_request = now + HOME_REQUEST_S
                 self.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+            if (t.position is None or not t.has_fix) and now >= next_rates:
+                next_rates = now + RATES_RETRY_S  # the streams it needs never came
+                try:
+                    self.request_rates(self.rates_hz)
+                except CommandError as e:
+                    self.rate_errors.append(str(e))
             return t.ready
 
         what = "GPS fix, position and home"

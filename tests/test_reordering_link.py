@@ -1,0 +1,65 @@
+"""Readings geotagged by vehicle time survive a link that reorders, loses and repeats.
+
+A 30-point mission is flown by `gpht run` twice, on a clean link and through the stub's
+reordering link (delay jitter 0-80 ms, 15% loss and 5% duplicates each way; the sensor
+streams at 5 Hz besides the reading at each reached waypoint). Through the bad link the
+vehicle re-flies fewer than 3 points, and the mission takes at most 1.5x the time it
+takes on the clean link (both in simulated seconds, from the stub's own record).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIO = """
+[scenario]
+name = "reorder"
+seed = 11
+agents = 1
+n_trn = 30
+method = "gpht"
+[domain]
+grid = 40
+[field]
+kind = "paper"
+[sharing]
+mode = "none"
+[vehicle]
+sensor_rate_hz = 5.0
+"""
+
+
+def flight(cfg: Path, out: Path, *faults: object) -> tuple[int, float, dict]:
+    """(reached events the stub sent, mission seconds, summary)."""
+    r = subprocess.run([sys.executable, "-m", "planner.cli", "run", "--config", str(cfg),
+                        "--speedup", "10", "--out", str(out), "--rerun", "off",
+                        *map(str, faults)], capture_output=True, text=True, timeout=400,
+                       cwd=REPO)
+    assert r.returncode == 0, r.stdout + r.stderr
+    reached = [json.loads(ln) for ln in (out / "truth.jsonl").read_text().splitlines()
+               if '"reached"' in ln]
+    summary = json.loads((out / "summary.json").read_text())
+    return len(reached), summary["team"]["mission_time_s"], summary
+
+
+@pytest.mark.timeout(900)
+def test_reordering_lossy_duplicating_link_refies_few_points(tmp_path):
+    cfg = tmp_path / "reorder.toml"
+    cfg.write_text(SCENARIO)
+    clean_reached, clean_time, clean = flight(cfg, tmp_path / "clean")
+    assert clean["agents"][0]["measurements"] == 30
+    reached, mission_time, bad = flight(cfg, tmp_path / "bad", "--jitter", 80, "--loss", 0.15,
+                                        "--duplicate", 0.05)
+    assert bad["agents"][0]["measurements"] == 30
+    # Each measurement point is reached once; each re-flight is one more reached event.
+    # (Reached events of the clean link count the same points: the flight is the same.)
+    assert clean_reached == 30
+    refown = reached - 30
+    assert refown < 3, f"{refown} points re-flown"
+    assert mission_time <= 1.5 * clean_time, (mission_time, clean_time)
