@@ -51,7 +51,10 @@ from vehicle_io.telemetry import DEFAULT_RATES_HZ, Reached, Rebooted
 UPLOAD_ATTEMPTS = 5
 COMMAND_ATTEMPTS = 5
 # Error ACKs that say "try again" (the vehicle gave up on a lossy transfer), not "no".
-TRANSIENT_RESULTS = (mavlink.MAV_MISSION_OPERATION_CANCELLED, mavlink.MAV_MISSION_ERROR)
+# DENIED is "another transfer is running": on a link that delays and repeats datagrams,
+# a late copy of our own earlier request can start one, and an ACK carries no transfer id.
+TRANSIENT_RESULTS = (mavlink.MAV_MISSION_OPERATION_CANCELLED, mavlink.MAV_MISSION_ERROR,
+                     mavlink.MAV_MISSION_DENIED)
 LINK_TIMEOUT_S = 3.0  # no HEARTBEAT for this long: the link is down (MAVSDK uses 3 s)
 AHEAD_GRACE_S = 1.0  # how long the vehicle must be seen past our next point to act
 NEAR_M = 2.0  # a reading this close to a planned point measures it (or 3 acceptance radii)
@@ -130,6 +133,7 @@ class Planner:
     last_reached: tuple[int, float] | None = None  # (seq, receive time) of the newest
     plan_version: int = 0  # the stored plan version the state's plan is
     pending: list[PendingReach] = field(default_factory=list)
+    unlogged: tuple | None = None  # the step not yet recorded to Rerun
     on_board: list[MissionItem] | None = None  # the vehicle's mission, when known exactly
     boots: int = 0  # vehicle reboots seen (the track's clock restarts with each)
     track_logged_ms: int = -1  # vehicle time of the last position written to the track
@@ -363,6 +367,7 @@ class Planner:
                 keep = head.event.seq - first + 1
         if changed and not self.done:
             self.upload("relocated", since, keep=keep)
+        self.log_step()
 
     def move_to_end(self, point: np.ndarray) -> None:
         """Fly a point again later: to the end of the plan, after what the vehicle is
@@ -396,7 +401,10 @@ class Planner:
         return self.take_step(m, since, sim_time)
 
     def take_step(self, m: Measurement, since: float, sim_time: float) -> bool:
-        """The agent step on a stored measurement; returns whether the plan changed."""
+        """The agent step on a stored measurement; returns whether the plan changed.
+        Its Rerun record is written by `log_steps`, after the upload that it may need:
+        recording is not part of the decision, so it does not delay it."""
+        self.log_step()  # the previous step, before the state moves on
         st = self.state
         known_before = set(st.known)
         prior_before = st.prior_version
@@ -419,10 +427,18 @@ class Planner:
         if result.plan_changed:
             self.save_plan(f"relocated {result.moved}")
         if self.options.rerun is not None:
-            # Written in batches (see planner.rerun_log); the store keeps every step.
-            self.options.rerun.log_step(st, result, sim_time, self.metrics())
-            self.options.rerun.flush()  # a killed planner keeps every step it stored
+            self.unlogged = (result, sim_time)
         return result.plan_changed
+
+    def log_step(self) -> None:
+        """Record the last step taken (see `take_step`); call before the next step."""
+        rerun = self.options.rerun
+        if rerun is None or self.unlogged is None:
+            return
+        result, sim_time = self.unlogged
+        self.unlogged = None
+        rerun.log_step(self.state, result, sim_time, self.metrics())
+        rerun.flush()  # a killed planner keeps every step it stored
 
     def metrics(self) -> dict[str, float]:
         lat = self.latencies_ms
@@ -512,6 +528,8 @@ class Planner:
                 self.rebooted = False
                 self.start_flying("after reboot")
             self.watch_progress()
+            self.log_step()  # after any upload this round led to
+        self.log_step()
         self.log_track(force=True)
 
     def on_reboot(self) -> None:
@@ -603,6 +621,11 @@ class Planner:
         ahead = [] if complete else last.points[max(0, seq - first):]
         left = sum(self.slot_of(p) is not None for p in ahead)
         if 0 < left <= WINDOW_REFILL and left < len(self.state.plan):
+            # Points it passed unreported come first in the plan: measure them from the
+            # reading history where it can, so the next window does not send it back.
+            self.measure_passed(last.points[:max(0, seq - first)], time.monotonic())
+            if self.done:
+                return
             self.upload("next window")
             return
         if left:
@@ -614,18 +637,23 @@ class Planner:
         elif now - self.ahead_since > AHEAD_GRACE_S:
             self.ahead_since = None
             # The points it passed unreported may have their readings in the history.
-            for p in last.points[:max(0, seq - first)]:
-                tag = self.nearest_reading(p) if self.slot_of(p) is not None else None
-                if tag is not None:
-                    self.event("gap", "measured a point passed unreported from the "
-                                      "reading history")
-                    self.measure(p, tag, now)
+            self.measure_passed(last.points[:max(0, seq - first)], now)
             if self.done:
                 return
             self.event("gap", f"vehicle at item {t.mission_seq}"
                               f"{' (complete)' if complete else ''} with "
                               f"{len(self.state.plan)} points unmeasured; flying back")
             self.upload("catch up")
+
+    def measure_passed(self, points: np.ndarray, since: float) -> None:
+        """Measure the given planned points, still in the plan, that have a reading near
+        them in the history (the vehicle passed them, their events lost)."""
+        for p in points:
+            tag = self.nearest_reading(p) if self.slot_of(p) is not None else None
+            if tag is not None:
+                self.event("gap", "measured a point passed unreported from the reading "
+                                  "history")
+                self.measure(p, tag, since)
 
     def finish(self) -> None:
         """Plan done: come home, land, and write the executed mission."""

@@ -278,7 +278,10 @@ class SimVehicle:
                 # Keep the simulated schedule without drift; the wall cap allows a little
                 # jitter but never more than about the nominal rate in wall time.
                 s.next_sim = max(s.next_sim + s.interval, t)
-                s.next_wall = wall + 0.9 * s.interval
+                # The sensor is not throttled to its rate in wall time: a 5 Hz sensor
+                # reads every 2 m at 10 m/s, whatever the speedup (up to 1 kHz of wall).
+                sensor = s.send == self.send_reading
+                s.next_wall = wall + (MIN_INTERVAL_S if sensor else 0.9 * s.interval)
                 s.send()
 
     # ---- simulation ---------------------------------------------------------------

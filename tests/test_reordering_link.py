@@ -38,7 +38,7 @@ sensor_rate_hz = 5.0
 def flight(cfg: Path, out: Path, *faults: object) -> tuple[int, float, dict]:
     """(reached events the stub sent, mission seconds, summary)."""
     r = subprocess.run([sys.executable, "-m", "planner.cli", "run", "--config", str(cfg),
-                        "--speedup", "10", "--out", str(out), "--rerun", "off",
+                        "--speedup", "5", "--out", str(out), "--rerun", "off",
                         *map(str, faults)], capture_output=True, text=True, timeout=400,
                        cwd=REPO)
     assert r.returncode == 0, r.stdout + r.stderr
