@@ -10,15 +10,27 @@ posterior over the fixed test points X* is (eqs. 6, 7)
 
     M = K*^T (K + sigma_n^2 I)^-1 y,        S = K** - K*^T (K + sigma_n^2 I)^-1 K*,
 
-where K = k(X, X) and K* = k(X, X*). We keep the Cholesky factor L of K + sigma_n^2 I,
-V = L^-1 K* (n x n_test) and z = L^-1 y, so that M = V^T z and diag(S) = alpha^2 -
-sum(V^2, axis=0). A new measurement appends one row to L, V and z by forward
-substitution, so `add` costs O(n_test * n) rather than a refit's O(n^3 + n_test n^2).
+where K = k(X, X) and K* = k(X, X*). We keep the Cholesky factor L of K + sigma_n^2 I
+and z = L^-1 y. With V = L^-1 K*, M = V^T z and diag(S) = alpha^2 - sum(V^2, axis=0),
+so a new measurement adds one row v of V to both sums: `add` updates M and diag(S) in
+place, in O(n^2 + n n_test), instead of a refit's O(n^3 + n_test n^2).
+
+V itself (n x n_test, 1 GB at n = 500 on a 500 x 500 grid) is never stored: its new row
+is recomputed from the kernel. With l = L^-1 k(X, x) and pivot d,
+
+    v = (k(x, X*) - l^T V) / d = (k(x, X*) - K*^T w) / d,     w = L^-T l,
+
+and K*^T w is one product with the kernel rows K*. On a regular test grid (the
+planner's, `planner.scenario.grid_points`) the kernel is separable,
+k(x, (a, b)) = alpha^2 e_x(a) e_y(b), so K*^T w is the matrix product
+E_y^T diag(w) E_x of two n x side factors: memory O(n (nx + ny)) and a
+compute-bound product in place of a memory-bound pass over n x n_test numbers. Other
+test points keep the kernel rows K* themselves (`_DenseRows`).
 
 An optional prior mean m(x) (`set_prior_mean`) turns this into a GP on the residual
-y - m(X): M = m(X*) + V^T L^-1 (y - m(X)). The `average` sharing mode uses it to keep
-a neighbour's estimate as prior knowledge. Changing the prior costs one O(n^2) solve
-and one O(n n_test) product; the factor L and V are unchanged.
+y - m(X): M = m(X*) + K*^T L^-T L^-1 (y - m(X)). The `average` sharing mode uses it to
+keep a neighbour's estimate as prior knowledge. Changing the prior costs one O(n^2)
+solve and one product with K*; the factor L is unchanged.
 
 The noise term doubles as jitter: a duplicate point then adds a row with pivot
 sigma_n^2 > 0. If round-off still drives a pivot below `min_pivot`, the pivot is clamped,
@@ -42,6 +54,69 @@ def se_kernel(a: np.ndarray, b: np.ndarray, alpha: float, beta: float) -> np.nda
     )
     np.maximum(d2, 0.0, out=d2)
     return alpha**2 * np.exp(-d2 / (2.0 * beta**2))
+
+
+def grid_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(xs, ys) if `points` is the row-major grid of `grid_points` (x fastest), else None."""
+    if points.ndim != 2 or points.shape[1] != 2 or len(points) < 2:
+        return None
+    ys0 = points[:, 1]
+    nx = int(np.argmax(ys0 != ys0[0])) or len(points)
+    if len(points) % nx:
+        return None
+    xs, ys = points[:nx, 0], points[::nx, 1]
+    if not (np.array_equal(points[:, 0], np.tile(xs, len(ys)))
+            and np.array_equal(ys0, np.repeat(ys, nx))):
+        return None
+    return xs.copy(), ys.copy()
+
+
+class _GridRows:
+    """The kernel rows k(x_i, X*) on a regular grid, kept as their separable factors."""
+
+    def __init__(self, xs: np.ndarray, ys: np.ndarray, alpha: float, beta: float,
+                 capacity: int) -> None:
+        self.xs, self.ys = xs, ys
+        self.scale, self.c = alpha**2, -0.5 / beta**2
+        self.ex = np.empty((capacity, len(xs)))
+        self.ey = np.empty((capacity, len(ys)))
+
+    def set(self, i: int, x: np.ndarray) -> None:
+        np.exp(self.c * (self.xs - x[0]) ** 2, out=self.ex[i])
+        np.exp(self.c * (self.ys - x[1]) ** 2, out=self.ey[i])
+
+    def combine(self, w: np.ndarray) -> np.ndarray:
+        """sum_i w_i k(x_i, X*) over the first len(w) rows, as a flat n_test vector."""
+        m = len(w)
+        # (ny x m) @ (m x nx): one BLAS product; the scale is folded into the weights.
+        return ((self.ey[:m].T * (self.scale * w)) @ self.ex[:m]).ravel()
+
+    def grown(self, capacity: int, n: int) -> _GridRows:
+        g = _GridRows.__new__(_GridRows)
+        g.xs, g.ys, g.scale, g.c = self.xs, self.ys, self.scale, self.c
+        g.ex, g.ey = np.empty((capacity, len(self.xs))), np.empty((capacity, len(self.ys)))
+        g.ex[:n], g.ey[:n] = self.ex[:n], self.ey[:n]
+        return g
+
+
+class _DenseRows:
+    """The kernel rows k(x_i, X*) for arbitrary test points, stored whole."""
+
+    def __init__(self, test_points: np.ndarray, alpha: float, beta: float,
+                 capacity: int) -> None:
+        self.test_points, self.alpha, self.beta = test_points, alpha, beta
+        self.rows = np.empty((capacity, len(test_points)))
+
+    def set(self, i: int, x: np.ndarray) -> None:
+        self.rows[i] = se_kernel(x.reshape(1, 2), self.test_points, self.alpha, self.beta)[0]
+
+    def combine(self, w: np.ndarray) -> np.ndarray:
+        return w @ self.rows[: len(w)]
+
+    def grown(self, capacity: int, n: int) -> _DenseRows:
+        d = _DenseRows(self.test_points, self.alpha, self.beta, capacity)
+        d.rows[:n] = self.rows[:n]
+        return d
 
 
 class IncrementalGP:
@@ -71,8 +146,11 @@ class IncrementalGP:
         self._X = np.empty((capacity, 2))
         self._y = np.empty(capacity)
         self._L = np.zeros((capacity, capacity))
-        self._V = np.empty((capacity, n_test))
         self._z = np.empty(capacity)
+        axes = grid_axes(self.test_points)
+        self._rows: _GridRows | _DenseRows = (
+            _GridRows(*axes, self.alpha, self.beta, capacity) if axes is not None
+            else _DenseRows(self.test_points, self.alpha, self.beta, capacity))
         self._n = 0
         self._prior: Callable[[np.ndarray], np.ndarray] | None = None
         self._prior_test = np.zeros(n_test)
@@ -93,36 +171,46 @@ class IncrementalGP:
         return self._y[: self._n]
 
     def _grow(self) -> None:
-        cap = 2 * len(self._X)
-        n_test = len(self.test_points)
-        X, y, L, V, z = (np.empty((cap, 2)), np.empty(cap), np.zeros((cap, cap)),
-                         np.empty((cap, n_test)), np.empty(cap))
-        n = self._n
-        X[:n], y[:n], L[:n, :n], V[:n], z[:n] = (
-            self._X[:n], self._y[:n], self._L[:n, :n], self._V[:n], self._z[:n])
-        self._X, self._y, self._L, self._V, self._z = X, y, L, V, z
+        cap, n = 2 * len(self._X), self._n
+        X, y, L, z = np.empty((cap, 2)), np.empty(cap), np.zeros((cap, cap)), np.empty(cap)
+        X[:n], y[:n], L[:n, :n], z[:n] = self._X[:n], self._y[:n], self._L[:n, :n], self._z[:n]
+        self._X, self._y, self._L, self._z = X, y, L, z
+        self._rows = self._rows.grown(cap, n)
+
+    def _solve(self, b: np.ndarray, trans: int = 0) -> np.ndarray:
+        """L^-1 b (trans 0) or L^-T b (trans 1) by substitution on the first n rows."""
+        return solve_triangular(self._L[: self._n, : self._n], b, trans=trans, lower=True,
+                                check_finite=False)
 
     def add(self, x: np.ndarray, y: float) -> None:
         """Condition on one measurement y at point x (shape (2,))."""
-        x = np.asarray(x, dtype=float).reshape(1, 2)
+        x = np.asarray(x, dtype=float).reshape(2)
         if self._n == len(self._X):
             self._grow()
         n = self._n
-        k_new = se_kernel(self._X[:n], x, self.alpha, self.beta)[:, 0]
-        l_row = solve_triangular(self._L[:n, :n], k_new, lower=True) if n else k_new
+        d2 = np.sum((self._X[:n] - x) ** 2, axis=1)
+        k_new = self.alpha**2 * np.exp(d2 * (-0.5 / self.beta**2))
+        l_row = self._solve(k_new) if n else k_new
         pivot2 = self.alpha**2 + self.noise - float(l_row @ l_row)
         d = np.sqrt(max(pivot2, self.min_pivot))
-        k_star = se_kernel(x, self.test_points, self.alpha, self.beta)[0]
-        v_row = (k_star - l_row @ self._V[:n]) / d
-        residual = float(y) - (float(self._prior(x)[0]) if self._prior else 0.0)
+        # v = (k(x, X*) - K*^T w) / d with w = L^-T l; the new kernel row joins the
+        # product with weight -1, so one combine gives -d v.
+        self._rows.set(n, x)
+        u = np.empty(n + 1)
+        u[:n] = self._solve(l_row, trans=1) if n else l_row
+        u[n] = -1.0
+        g = self._rows.combine(u)
+        residual = float(y) - (float(self._prior(x.reshape(1, 2))[0]) if self._prior else 0.0)
         z_new = (residual - float(l_row @ self._z[:n])) / d
 
-        self._X[n], self._y[n] = x[0], y
+        self._X[n], self._y[n] = x, y
         self._L[n, :n], self._L[n, n] = l_row, d
-        self._V[n], self._z[n] = v_row, z_new
+        self._z[n] = z_new
         self._n = n + 1
-        self.mean += v_row * z_new
-        self.var -= v_row * v_row
+        self.mean -= g * (z_new / d)
+        g *= g
+        g *= 1.0 / (d * d)
+        self.var -= g
         np.maximum(self.var, 0.0, out=self.var)
 
     def add_many(self, X: np.ndarray, y: np.ndarray) -> None:
@@ -136,8 +224,9 @@ class IncrementalGP:
         self._prior_test = prior(self.test_points) if prior else np.zeros(len(self.test_points))
         resid = self._y[:n] - (prior(self._X[:n]) if prior else 0.0)
         if n:
-            self._z[:n] = solve_triangular(self._L[:n, :n], resid, lower=True)
-        self.mean = self._prior_test + self._V[:n].T @ self._z[:n]
+            self._z[:n] = self._solve(resid)
+        self.mean = self._prior_test + (self._rows.combine(self._solve(self._z[:n], trans=1))
+                                        if n else 0.0)
 
     def predict(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Posterior mean and variance at arbitrary points (not just X_test)."""
@@ -160,6 +249,8 @@ class IncrementalGP:
                 f"full covariance of {n_test} test points needs {n_test**2 * 8 / 1e9:.1f} GB; "
                 f"refusing above {MAX_FULL_COVARIANCE_POINTS} points (use .var for the diagonal)"
             )
-        V = self._V[: self._n]
+        n = self._n
+        V = self._solve(se_kernel(self._X[:n], self.test_points, self.alpha, self.beta)) if n \
+            else np.zeros((0, n_test))
         K = se_kernel(self.test_points, self.test_points, self.alpha, self.beta)
         return K - V.T @ V

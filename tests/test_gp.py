@@ -8,7 +8,7 @@ from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-from planner.gp import IncrementalGP
+from planner.gp import IncrementalGP, grid_axes
 from planner.scenario import grid_points
 
 
@@ -107,3 +107,39 @@ def test_prior_mean_is_a_gp_on_the_residual():
     gp.add_many(X[7:], y[7:])
     ref = sklearn_gp(X, y - prior(X), 1.0, 0.1, 1e-6)
     np.testing.assert_allclose(gp.mean, prior(T) + ref.predict(T), atol=1e-8)
+
+
+def test_grid_axes_recognises_only_the_planner_grid():
+    T = grid_points((0, 2), (-1, 1), 7)
+    xs, ys = grid_axes(T)
+    np.testing.assert_array_equal(xs, np.linspace(0, 2, 7))
+    np.testing.assert_array_equal(ys, np.linspace(-1, 1, 7))
+    rect = np.column_stack([np.tile(np.arange(5.0), 3), np.repeat(np.arange(3.0), 5)])
+    assert [len(a) for a in grid_axes(rect)] == [5, 3]
+    assert grid_axes(T[::-1]) is not None  # descending axes are still a grid
+    assert grid_axes(T[:, ::-1]) is None  # y fastest is not the layout the kernel assumes
+    assert grid_axes(np.random.default_rng(0).random((49, 2))) is None
+    assert grid_axes(T[:-1]) is None
+
+
+def test_separable_grid_and_stored_rows_give_the_same_posterior():
+    """The grid's factored kernel rows and the dense rows of shuffled test points are two
+    forms of one operator: mean, variance, prior and growth must agree."""
+    T = grid_points((0, 1), (0, 1), 30)
+    order = np.random.default_rng(5).permutation(len(T))
+    grid_gp = IncrementalGP(T, 1.3, 0.12, 1e-5, capacity=8)
+    dense_gp = IncrementalGP(T[order], 1.3, 0.12, 1e-5, capacity=8)
+    assert grid_axes(dense_gp.test_points) is None
+    rng = np.random.default_rng(6)
+    X, y = rng.random((60, 2)), rng.normal(size=60)
+    prior = lambda p: np.cos(3 * p[:, 1])  # noqa: E731
+    for gp in (grid_gp, dense_gp):
+        gp.add_many(X[:30], y[:30])
+        gp.set_prior_mean(prior)
+        gp.add_many(X[30:], y[30:])
+    np.testing.assert_allclose(dense_gp.mean, grid_gp.mean[order], atol=1e-9)
+    np.testing.assert_allclose(dense_gp.var, grid_gp.var[order], atol=1e-9)
+    ref = sklearn_gp(X, y - prior(X), 1.3, 0.12, 1e-5)
+    mean, std = ref.predict(T, return_std=True)
+    np.testing.assert_allclose(grid_gp.mean, prior(T) + mean, atol=1e-8)
+    np.testing.assert_allclose(grid_gp.var, std**2, atol=1e-8)
