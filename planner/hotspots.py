@@ -58,24 +58,84 @@ def _outside_counts(B: np.ndarray, circles_px: np.ndarray) -> tuple[np.ndarray, 
     outside the region. Each disc is a stack of row spans, and each span's count is a
     difference of row-wise prefix sums, so the cost is O(candidates x radius)."""
     ny, nx = B.shape
-    cx = np.clip(np.rint(circles_px[:, 0]).astype(int), 0, nx - 1)
-    cy = np.clip(np.rint(circles_px[:, 1]).astype(int), 0, ny - 1)
-    r = np.rint(circles_px[:, 2]).astype(int)
+    cx = np.clip(np.rint(circles_px[:, 0]).astype(np.intp), 0, nx - 1)
+    cy = np.clip(np.rint(circles_px[:, 1]).astype(np.intp), 0, ny - 1)
+    r = np.rint(circles_px[:, 2]).astype(np.intp)
     pad = int(r.max()) + 1
-    # Zero padding: cells off the grid count neither as area nor as spill.
-    planes = np.zeros((2, ny + 2 * pad, nx + 2 * pad))
-    planes[0, pad:-pad, pad:-pad] = 1.0
-    planes[1, pad:-pad, pad:-pad] = ~B
-    prefix = np.concatenate([np.zeros((2, ny + 2 * pad, 1)), np.cumsum(planes, axis=2)], axis=2)
-    dy = np.arange(-pad + 1, pad)[None, :]  # offsets of the rows a disc may touch
-    half = np.sqrt(np.maximum(r[:, None] ** 2 - dy**2, 0)).astype(int)
-    valid = np.abs(dy) <= r[:, None]
-    rows = cy[:, None] + dy + pad
-    right = cx[:, None] + half + 1 + pad
-    left = cx[:, None] - half + pad
-    spans = prefix[:, rows, right] - prefix[:, rows, left]
-    counts = np.where(valid[None], spans, 0.0).sum(axis=2)
-    return counts[0], counts[1]
+    # Row prefix sums of "on the grid" (low 16 bits) and "outside the region" (high
+    # bits) in one int32 image: one pass serves both counts, which stay below 2^16.
+    # Zero padding, so cells off the grid count neither as area nor as spill.
+    w = nx + 2 * pad + 1
+    packed = np.zeros((ny + 2 * pad, w), np.int32)
+    packed[pad:-pad, pad + 1:pad + 1 + nx] = 1 + ((~B).astype(np.int32) << 16)
+    np.cumsum(packed, axis=1, out=packed)
+    # Span ends by radius and row offset; a row a disc does not reach gets an empty span.
+    dy = np.arange(-pad + 1, pad)
+    h2 = np.arange(pad + 1)[:, None] ** 2 - dy[None, :] ** 2
+    half = np.sqrt(np.maximum(h2, 0)).astype(np.intp)
+    right_of = np.where(h2 >= 0, half + 1, 0)
+    left_of = np.where(h2 >= 0, -half, 0)
+    at = (cy[:, None] + (dy + pad)) * w + (cx + pad)[:, None]
+    flat = packed.ravel()
+    s = (flat[at + right_of[r]] - flat[at + left_of[r]]).sum(axis=1)
+    return s & 0xFFFF, s >> 16
+
+
+def _members(B: np.ndarray, cand: np.ndarray) -> np.ndarray:
+    """Which region cells (in np.nonzero order) lie in each candidate disc, by the test
+    (x - cx)^2 + (y - cy)^2 <= r^2. A disc meets each row in one run of cells, so the
+    test is made at the ends of each run only (k x rows), and a cell is a member when its
+    column lies within its row's run."""
+    ry, rx = np.nonzero(B)
+    cx, r2 = cand[:, :1], cand[:, 2:3] ** 2
+    dy2 = (np.arange(B.shape[0], dtype=float)[None, :] - cand[:, 1:2]) ** 2
+
+    def inside(x: np.ndarray) -> np.ndarray:
+        return (x - cx) ** 2 + dy2 <= r2
+
+    h = np.sqrt(np.maximum(r2 - dy2, 0.0))
+    lo, hi = np.ceil(cx - h), np.floor(cx + h)
+    # The square root can be off by a cell where the test sits on the boundary: settle
+    # each end with the test itself (inside a row the test is monotone in |x - cx|).
+    lo -= inside(lo - 1)
+    lo += ~inside(lo)
+    hi += inside(hi + 1)
+    hi -= ~inside(hi)
+    lo_c, hi_c = lo.astype(np.int32)[:, ry], hi.astype(np.int32)[:, ry]
+    x = rx.astype(np.int32)
+    return (x >= lo_c) & (x <= hi_c)
+
+
+def _greedy_cover(member: np.ndarray, min_gain: int) -> list[int]:
+    """Lazy greedy set cover: indices of the rows of `member` (candidates x region cells)
+    chosen, each the one that adds the most uncovered cells, until none adds `min_gain`.
+
+    A candidate's gain only shrinks as others are chosen, so a heap of stale upper bounds
+    finds the best without recounting every candidate. Between two choices nothing is
+    covered, so each round recounts every candidate at once (on bit-packed rows) and the heap
+    then runs on those counts alone: the same choices as recounting on each pop."""
+    bits = np.packbits(member, axis=1)
+    covered = np.zeros(bits.shape[1], np.uint8)
+    gains = np.bitwise_count(bits).sum(axis=1, dtype=np.int64).tolist()
+    heap = [(-g, k) for k, g in enumerate(gains)]
+    heapq.heapify(heap)
+    chosen: list[int] = []
+    while heap:
+        while heap:
+            _, k = heapq.heappop(heap)
+            gain = gains[k]
+            if gain < min_gain:
+                continue
+            if heap and gain < -heap[0][0]:
+                heapq.heappush(heap, (-gain, k))
+                continue
+            break
+        else:
+            break
+        chosen.append(k)
+        covered |= bits[k]
+        gains = np.bitwise_count(bits & ~covered).sum(axis=1, dtype=np.int64).tolist()
+    return chosen
 
 
 def detect_circles(
@@ -123,26 +183,7 @@ def detect_circles(
     if len(cand) == 0:
         return np.zeros((0, 3))
 
-    # Which region cells each kept candidate covers (candidates x region cells).
-    ry, rx = np.nonzero(B)
-    d2 = (rx[None, :] - cand[:, :1]) ** 2 + (ry[None, :] - cand[:, 1:2]) ** 2
-    member = d2 <= cand[:, 2:3] ** 2
-
-    # Lazy greedy set cover: a candidate's gain only shrinks as others are chosen.
-    covered = np.zeros(len(rx), dtype=bool)
-    heap = [(-int(g), k) for k, g in enumerate(member.sum(axis=1))]
-    heapq.heapify(heap)
-    chosen: list[int] = []
-    while heap:
-        _, k = heapq.heappop(heap)
-        gain = int(np.count_nonzero(member[k] & ~covered))
-        if gain < min_gain:
-            continue
-        if heap and gain < -heap[0][0]:
-            heapq.heappush(heap, (-gain, k))
-            continue
-        chosen.append(k)
-        covered |= member[k]
+    chosen = _greedy_cover(_members(B, cand), min_gain)
 
     px = cand[chosen]
     return np.column_stack([

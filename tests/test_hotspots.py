@@ -74,3 +74,64 @@ def test_inside_any_is_strict():
     c = np.array([[0.5, 0.5, 0.25]])  # exact in binary, so the boundary point is exact
     assert inside_any(np.array([[0.5, 0.5], [0.75, 0.5], [0.9, 0.9]]), c).tolist() == [
         True, False, False]
+
+
+def _brute_counts(B, c):
+    """Cells of the grid in each disc rounded to whole pixels, and those outside B."""
+    ny, nx = B.shape
+    yy, xx = np.mgrid[0:ny, 0:nx]
+    area, outside = [], []
+    for x, y, r in c:
+        cx, cy = np.clip(np.rint([x, y]).astype(int), 0, [nx - 1, ny - 1])
+        r = int(np.rint(r))
+        disc = (xx - cx) ** 2 + (yy - cy) ** 2 <= r * r
+        area.append(disc.sum())
+        outside.append((disc & ~B).sum())
+    return np.array(area), np.array(outside)
+
+
+def _lazy_greedy_reference(member, min_gain):
+    """The plain lazy greedy: recount a candidate's gain each time it is popped."""
+    import heapq
+
+    covered = np.zeros(member.shape[1], dtype=bool)
+    heap = [(-int(g), k) for k, g in enumerate(member.sum(axis=1))]
+    heapq.heapify(heap)
+    chosen = []
+    while heap:
+        _, k = heapq.heappop(heap)
+        gain = int(np.count_nonzero(member[k] & ~covered))
+        if gain < min_gain:
+            continue
+        if heap and gain < -heap[0][0]:
+            heapq.heappush(heap, (-gain, k))
+            continue
+        chosen.append(k)
+        covered |= member[k]
+    return chosen
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_fast_counts_members_and_cover_match_the_direct_computation(seed):
+    from planner.hotspots import _greedy_cover, _members, _outside_counts
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(20, 90))
+    B = disc_image(n, [(rng.uniform(0, n), rng.uniform(0, n), rng.uniform(3, 15))
+                       for _ in range(int(rng.integers(1, 5)))])
+    B ^= rng.random(B.shape) < 0.03  # ragged edges and specks
+    k = 80
+    c = np.column_stack([rng.uniform(-10, n + 10, k), rng.uniform(-10, n + 10, k),
+                         rng.uniform(1, 16, k)])
+    c[: k // 2, :2] = np.floor(c[: k // 2, :2]) + 0.5  # Hough's half-pixel centres
+    c[: k // 4, 2] = np.rint(c[: k // 4, 2])  # and radii exactly on cell boundaries
+    area, outside = _outside_counts(B, c)
+    ref_area, ref_outside = _brute_counts(B, c)
+    np.testing.assert_array_equal(area, ref_area)
+    np.testing.assert_array_equal(outside, ref_outside)
+    ry, rx = np.nonzero(B)
+    direct = (rx[None, :] - c[:, :1]) ** 2 + (ry[None, :] - c[:, 1:2]) ** 2 <= c[:, 2:3] ** 2
+    member = _members(B, c)
+    np.testing.assert_array_equal(member, direct)
+    for min_gain in (1, 3, 10):
+        assert _greedy_cover(member, min_gain) == _lazy_greedy_reference(member, min_gain)
