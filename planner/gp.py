@@ -43,6 +43,7 @@ from collections.abc import Callable
 
 import numpy as np
 from scipy.linalg import solve_triangular
+from scipy.linalg.blas import dtrsv
 
 MAX_FULL_COVARIANCE_POINTS = 4000  # 4000^2 doubles = 128 MB
 
@@ -179,8 +180,9 @@ class IncrementalGP:
 
     def _solve(self, b: np.ndarray, trans: int = 0) -> np.ndarray:
         """L^-1 b (trans 0) or L^-T b (trans 1) by substitution on the first n rows."""
-        return solve_triangular(self._L[: self._n, : self._n], b, trans=trans, lower=True,
-                                check_finite=False)
+        # BLAS on the transposed view: no checks or copies, a few microseconds a call,
+        # against tens for scipy.linalg.solve_triangular at the sizes of one add.
+        return dtrsv(self._L[: self._n, : self._n].T, b, lower=0, trans=1 - trans)
 
     def add(self, x: np.ndarray, y: float) -> None:
         """Condition on one measurement y at point x (shape (2,))."""
@@ -250,7 +252,9 @@ class IncrementalGP:
                 f"refusing above {MAX_FULL_COVARIANCE_POINTS} points (use .var for the diagonal)"
             )
         n = self._n
-        V = self._solve(se_kernel(self._X[:n], self.test_points, self.alpha, self.beta)) if n \
-            else np.zeros((0, n_test))
         K = se_kernel(self.test_points, self.test_points, self.alpha, self.beta)
+        if n == 0:
+            return K
+        V = solve_triangular(self._L[:n, :n], se_kernel(
+            self._X[:n], self.test_points, self.alpha, self.beta), lower=True)
         return K - V.T @ V
