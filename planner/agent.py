@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner import hotspots, safe
+from planner import hotspots
 from planner.gp import IncrementalGP
 from planner.relocation import relocate
 from planner.scenario import Scenario
@@ -118,6 +118,8 @@ def new_agent(config: AgentConfig, plan: np.ndarray, home: np.ndarray) -> AgentS
     state = AgentState(config=config, gp=gp, plan=np.array(plan, dtype=float),
                        position=np.array(home, dtype=float))
     if config.method == "safe":
+        from planner import safe  # scipy.ndimage and csgraph: loaded only for method safe
+
         safe.prepare(state)
     return state
 
@@ -221,6 +223,8 @@ def step(
     moved = failed = 0
     reordered, route = False, 0
     if cfg.method == "safe":
+        from planner import safe
+
         r = safe.replan(state)
         moved, failed, reordered, route = r.moved, r.failed, r.reordered, r.route
     elif cfg.method == "gpht" and len(state.circles):

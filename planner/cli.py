@@ -1,41 +1,73 @@
 """The `gpht` command line: one subcommand per job, each defined in its own module.
 
-Each module in COMMAND_MODULES has `add_parser(subparsers)`, which registers its
-subcommand and sets `func` on the parsed namespace. User errors (ScenarioError,
-GphtError) end with one line on stderr and a non-zero status, never a traceback.
+`COMMANDS` names the module that defines each subcommand. A module has
+`add_parser(subparsers)`, which registers its subcommands and sets `func` on the parsed
+namespace. Only the module of the command being run is imported: `gpht sim` does not
+pay for matplotlib, MAVLink or Rerun, and `gpht --help` imports none of them (it lists
+the one-line helps kept here). User errors (ScenarioError, GphtError) end with one line
+on stderr and a non-zero status, never a traceback.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from planner.errors import GphtError
-from planner.scenario import ScenarioError
+from planner.processes import SINGLE_THREADED
 
-COMMAND_MODULES = [
-    "planner.commands_offline",  # sim, compare
-    "planner.commands_replay",  # replay
-    "sim_stub.cli",  # stub
-    "planner.commands_plan",  # plan
-    "planner.commands_run",  # run
-]
+# command -> (module that defines it, its line in `gpht --help`)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "sim": ("planner.commands_offline", "one offline multi-agent run of a scenario"),
+    "compare": ("planner.commands_offline",
+                "methods side by side over many seeds, with figures"),
+    "replay": ("planner.commands_replay",
+               "check and summarise a recorded run from its .rrd files"),
+    "stub": ("sim_stub.cli",
+             "run a fleet of simulated MAVLink vehicles that ground software accepts"),
+    "plan": ("planner.commands_plan", "fly one agent's part of GP-HT over MAVLink"),
+    "run": ("planner.commands_run", "stub fleet + one planner per vehicle, then the report"),
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _command_in(argv: list[str]) -> str | None:
+    """The subcommand named on the command line (gpht has no global option with a value,
+    so it is the first word that is not an option)."""
+    first = next((a for a in argv if not a.startswith("-")), None)
+    return first if first in COMMANDS else None
+
+
+def build_parser(argv: list[str] | None = None, load_all: bool = False
+                 ) -> argparse.ArgumentParser:
+    """The parser for `argv`: the full parser of the command it names (of every command
+    with `load_all`), and a one-line entry for each of the others."""
     parser = argparse.ArgumentParser(
         prog="gpht",
         description="GP-HT: map a scalar field with a team of UAVs while avoiding its hot regions.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in COMMAND_MODULES:
-        importlib.import_module(name).add_parser(sub)
+    wanted = _command_in(sys.argv[1:] if argv is None else argv)
+    modules = dict.fromkeys(m for name, (m, _) in COMMANDS.items()
+                            if load_all or name == wanted)
+    for module in modules:
+        importlib.import_module(module).add_parser(sub)
+    for name, (_, help_) in COMMANDS.items():
+        if name not in sub.choices:
+            sub.add_parser(name, help=help_)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    # One BLAS thread per process unless the user chose otherwise, set before numpy
+    # loads: a GP step's products are too small to gain from threads, and gpht runs its
+    # parallel work (compare's jobs, run's planners) as processes that would contend.
+    for key, value in SINGLE_THREADED.items():
+        os.environ.setdefault(key, value)
+    args = build_parser(argv).parse_args(argv)
+    from planner.scenario import ScenarioError  # loads numpy: not before --help is served
+
     try:
         return int(args.func(args) or 0)
     except ScenarioError as exc:

@@ -19,7 +19,6 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from planner import figures
 from planner.errors import GphtError
 from planner.record import RunRecord
 from planner.rerun_log import add_rerun_flags, finish_recording, sim_target
@@ -84,6 +83,8 @@ def cmd_sim(args) -> int:
     if target:
         Console().print(f"recorded {finish_recording(target, args.rerun)}")
     if args.out:
+        from planner import figures  # matplotlib: loaded only when figures are drawn
+
         figures.run_figures(rec, args.out)
         (args.out / "summary.json").write_text(json.dumps(rec.team(), indent=2))
     return 0
@@ -150,6 +151,8 @@ def _compare_one(args, config, s, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     first = by_method["gpht"][0] if "gpht" in by_method else results[0]
+    from planner import figures  # matplotlib: loaded only when figures are drawn
+
     paths = (figures.run_figures(first, out) + figures.comparison_figures(by_method, out)
              + figures.paths_figure(by_method, out))
 

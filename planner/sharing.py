@@ -31,7 +31,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import RegularGridInterpolator
 
 
 @dataclass(frozen=True)
@@ -75,9 +74,26 @@ def average(mean_i: np.ndarray, var_i: np.ndarray, mean_j: np.ndarray, var_j: np
 
 def grid_interpolator(values: np.ndarray, shape: tuple[int, int],
                       extent: tuple[float, float, float, float]):
-    """A function of points (m, 2) that is bilinear in `values` laid out on the test grid."""
+    """A function of points (m, 2) that is bilinear in `values` laid out on the test grid,
+    and linear beyond its edges (as scipy's RegularGridInterpolator with fill_value=None).
+
+    Written out rather than taken from scipy.interpolate, whose import alone costs about
+    as much as a whole `gpht sim` of the paper; the cells are found as scipy finds them,
+    so a point on a grid node gets that node's value exactly."""
+    v = np.asarray(values, dtype=float).reshape(shape)
     xs = np.linspace(extent[0], extent[1], shape[1])
     ys = np.linspace(extent[2], extent[3], shape[0])
-    f = RegularGridInterpolator((ys, xs), np.asarray(values).reshape(shape),
-                                bounds_error=False, fill_value=None)
-    return lambda p: f(np.asarray(p, dtype=float).reshape(-1, 2)[:, ::-1])
+
+    def cell(axis: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        i = np.clip(np.searchsorted(axis, q) - 1, 0, len(axis) - 2)
+        return i, (q - axis[i]) / (axis[i + 1] - axis[i])
+
+    def f(p: np.ndarray) -> np.ndarray:
+        p = np.asarray(p, dtype=float).reshape(-1, 2)
+        i, tx = cell(xs, p[:, 0])
+        j, ty = cell(ys, p[:, 1])
+        low = v[j, i] * (1 - tx) + v[j, i + 1] * tx
+        high = v[j + 1, i] * (1 - tx) + v[j + 1, i + 1] * tx
+        return low * (1 - ty) + high * ty
+
+    return f

@@ -13,7 +13,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.interpolate import RegularGridInterpolator
 
 Field = Callable[[np.ndarray], np.ndarray]
 FIELD_KINDS = ("paper", "sources", "grid")
@@ -53,6 +52,8 @@ class Grid:
     y_range: tuple[float, float]
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
+        from scipy.interpolate import RegularGridInterpolator  # costly import: grid fields only
+
         ny, nx = self.values.shape
         xs = np.linspace(*self.x_range, nx)
         ys = np.linspace(*self.y_range, ny)

@@ -1,6 +1,7 @@
 """The agent step and the three sharing modes."""
 
 import numpy as np
+import pytest
 
 from planner.agent import AgentConfig, new_agent, step
 from planner.metrics import inside, l2_error, rmse
@@ -121,3 +122,24 @@ def test_metrics_on_hand_made_cases():
     assert l2_error(np.array([3.0, 0.0]), np.array([0.0, 4.0])) == 5.0
     assert inside(np.array([0.5, 1.0, 1.5, 2.0]), 1.0) == (2, 3.5)
     assert inside(np.array([]), 1.0) == (0, 0.0)
+
+
+@pytest.mark.parametrize("shape, extent", [((7, 9), (0.0, 1.0, 0.0, 2.0)),
+                                           ((100, 100), (0.0, 1.0, 0.0, 1.0)),
+                                           ((5, 5), (-3.0, 3.0, 1.0, 2.0))])
+def test_grid_interpolator_is_scipys_bilinear_and_exact_on_nodes(shape, extent):
+    from scipy.interpolate import RegularGridInterpolator
+
+    from planner.sharing import grid_interpolator
+
+    rng = np.random.default_rng(len(shape) + shape[0])
+    values = rng.normal(size=shape)
+    f = grid_interpolator(values, shape, extent)
+    xs = np.linspace(extent[0], extent[1], shape[1])
+    ys = np.linspace(extent[2], extent[3], shape[0])
+    ref = RegularGridInterpolator((ys, xs), values, bounds_error=False, fill_value=None)
+    pts = np.column_stack([rng.uniform(extent[0] - 0.5, extent[1] + 0.5, 500),
+                           rng.uniform(extent[2] - 0.5, extent[3] + 0.5, 500)])
+    np.testing.assert_allclose(f(pts), ref(pts[:, ::-1]), rtol=0, atol=1e-10)
+    nodes = np.column_stack([np.tile(xs, shape[0]), np.repeat(ys, shape[1])])
+    np.testing.assert_array_equal(f(nodes), values.ravel())
