@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -19,10 +18,11 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from planner import sweep
 from planner.errors import GphtError
 from planner.record import RunRecord
 from planner.rerun_log import add_rerun_flags, finish_recording, sim_target
-from planner.scenario import METHODS, load
+from planner.scenario import METHODS, Scenario, load
 from planner.simulate import simulate
 
 SUMMARY_KEYS = ("rmse", "l2_error", "inside_count", "inside_intensity")
@@ -45,6 +45,9 @@ def add_parser(sub) -> None:
     p.add_argument("--methods", default="gp,gpht", help="comma-separated methods to compare")
     p.add_argument("--out", type=Path, default=Path("runs/compare"), help="output folder")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the jobs on the Dask cluster whose scheduler is at ADDRESS "
+                        "(tcp://host:8786) instead of local processes")
     p.set_defaults(func=cmd_compare)
 
 
@@ -90,10 +93,9 @@ def cmd_sim(args) -> int:
     return 0
 
 
-def _run_one(job: tuple[str, int, str]) -> RunRecord:
-    path, seed, method = job
-    s = load(path).with_overrides(scenario={"seed": seed})
-    return simulate(s, method)
+def _run_one(job: tuple[Scenario, int, str]) -> RunRecord:
+    s, seed, method = job
+    return simulate(s.with_overrides(scenario={"seed": seed}), method)
 
 
 def summarise(by_method: dict[str, list[RunRecord]]) -> dict[str, dict[str, float]]:
@@ -128,22 +130,17 @@ def _compare_one(args, config, s, out: Path) -> None:
     if args.seeds < 1:
         raise GphtError(f"--seeds: must be >= 1, got {args.seeds}")
     seed0 = s.scenario["seed"]
-    jobs = [(str(config), seed0 + k, m) for k in range(args.seeds) for m in methods]
+    # The scenario itself travels with each job, so a cluster's workers need no copy of
+    # the file; each result is kept in out/jobs as it arrives (planner.sweep).
+    jobs = [(s, seed0 + k, m) for k in range(args.seeds) for m in methods]
     by_method: dict[str, list[RunRecord]] = {m: [] for m in methods}
     with Progress(TextColumn(f"compare {s.scenario['name']}"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), transient=True) as bar:
         task = bar.add_task("runs", total=len(jobs))
-        if args.jobs > 1:
-            with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-                results = []
-                for rec in pool.map(_run_one, jobs):
-                    results.append(rec)
-                    bar.advance(task)
-        else:
-            results = []
-            for job in jobs:
-                results.append(_run_one(job))
-                bar.advance(task)
+        names = [f"{m}-seed{seed}" for _, seed, m in jobs]
+        results = sweep.run(_run_one, jobs, out / "jobs", names=names, workers=args.jobs,
+                            scheduler=getattr(args, "scheduler", None),
+                            on_result=lambda: bar.advance(task))
     for (_, _, m), rec in zip(jobs, results, strict=True):
         by_method[m].append(rec)
 
