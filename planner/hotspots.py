@@ -81,14 +81,21 @@ def _outside_counts(B: np.ndarray, circles_px: np.ndarray) -> tuple[np.ndarray, 
     return s & 0xFFFF, s >> 16
 
 
-def _members(B: np.ndarray, cand: np.ndarray) -> np.ndarray:
-    """Which region cells (in np.nonzero order) lie in each candidate disc, by the test
-    (x - cx)^2 + (y - cy)^2 <= r^2. A disc meets each row in one run of cells, so the
-    test is made at the ends of each run only (k x rows), and a cell is a member when its
-    column lies within its row's run."""
-    ry, rx = np.nonzero(B)
+def _disc_runs(B: np.ndarray, cand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The region cells (numbered in np.nonzero order) inside each candidate disc, by the
+    test (x - cx)^2 + (y - cy)^2 <= r^2, as runs: candidate k holds the cells numbered
+    a[k, j] <= i < b[k, j], one run j per grid row of a window about its centre. A disc
+    meets each row in one run of columns, and a row's region cells are numbered left to
+    right, so one run of columns is one run of numbers: the work is k x (rows of a disc),
+    not k x region cells."""
+    ny, nx = B.shape
     cx, r2 = cand[:, :1], cand[:, 2:3] ** 2
-    dy2 = (np.arange(B.shape[0], dtype=float)[None, :] - cand[:, 1:2]) ** 2
+    # Only the rows a disc can reach: a window of 2R + 1 rows about its centre row.
+    reach = int(np.ceil(cand[:, 2].max())) + 1
+    y = np.floor(cand[:, 1:2]).astype(np.intp) + np.arange(-reach, reach + 1)[None, :]
+    on_grid = (y >= 0) & (y < ny)
+    y = np.clip(y, 0, ny - 1)
+    dy2 = (y - cand[:, 1:2]) ** 2
 
     def inside(x: np.ndarray) -> np.ndarray:
         return (x - cx) ** 2 + dy2 <= r2
@@ -101,29 +108,42 @@ def _members(B: np.ndarray, cand: np.ndarray) -> np.ndarray:
     lo += ~inside(lo)
     hi += inside(hi + 1)
     hi -= ~inside(hi)
-    lo_c, hi_c = lo.astype(np.int32)[:, ry], hi.astype(np.int32)[:, ry]
-    x = rx.astype(np.int32)
-    return (x >= lo_c) & (x <= hi_c)
+    # before[y, j]: region cells of row y left of column j; first[y]: number of row y's
+    # first region cell.
+    before = np.zeros((ny, nx + 1), np.intp)
+    np.cumsum(B, axis=1, out=before[:, 1:])
+    first = np.concatenate([[0], np.cumsum(before[:, -1])[:-1]])
+    a = first[y] + before[y, np.clip(lo, 0, nx).astype(np.intp)]
+    b = first[y] + before[y, np.clip(hi + 1, 0, nx).astype(np.intp)]
+    b = np.where(on_grid, np.maximum(a, b), a)  # rows off the grid: empty runs
+    return a, b
 
 
-def _greedy_cover(member: np.ndarray, min_gain: int) -> list[int]:
-    """Lazy greedy set cover: indices of the rows of `member` (candidates x region cells)
-    chosen, each the one that adds the most uncovered cells, until none adds `min_gain`.
+def _greedy_cover(a: np.ndarray, b: np.ndarray, min_gain: int) -> list[int]:
+    """Lazy greedy set cover of the region cells by the candidate discs given as runs
+    (`_disc_runs`): the indices of the candidates chosen, each the one that adds the most
+    uncovered cells, until none adds `min_gain`.
 
     A candidate's gain only shrinks as others are chosen, so a heap of stale upper bounds
     finds the best without recounting every candidate. Between two choices nothing is
-    covered, so each round recounts every candidate at once (on bit-packed rows) and the heap
-    then runs on those counts alone: the same choices as recounting on each pop."""
-    bits = np.packbits(member, axis=1)
-    covered = np.zeros(bits.shape[1], np.uint8)
-    gains = np.bitwise_count(bits).sum(axis=1, dtype=np.int64).tolist()
-    heap = [(-g, k) for k, g in enumerate(gains)]
+    covered, so each round recounts every candidate at once (prefix sums of the
+    uncovered cells, summed over runs) and the heap then runs on those counts alone: the
+    same choices as recounting on each pop."""
+    uncovered = np.ones(int(b.max(initial=0)), np.intp)
+    count = np.zeros(len(uncovered) + 1, np.intp)
+
+    def gains() -> list[int]:
+        np.cumsum(uncovered, out=count[1:])
+        return (count[b] - count[a]).sum(axis=1).tolist()
+
+    gain_of = gains()
+    heap = [(-g, k) for k, g in enumerate(gain_of)]
     heapq.heapify(heap)
     chosen: list[int] = []
     while heap:
         while heap:
             _, k = heapq.heappop(heap)
-            gain = gains[k]
+            gain = gain_of[k]
             if gain < min_gain:
                 continue
             if heap and gain < -heap[0][0]:
@@ -133,8 +153,10 @@ def _greedy_cover(member: np.ndarray, min_gain: int) -> list[int]:
         else:
             break
         chosen.append(k)
-        covered |= bits[k]
-        gains = np.bitwise_count(bits & ~covered).sum(axis=1, dtype=np.int64).tolist()
+        for lo, hi in zip(a[k].tolist(), b[k].tolist(), strict=True):
+            if hi > lo:
+                uncovered[lo:hi] = 0
+        gain_of = gains()
     return chosen
 
 
@@ -183,7 +205,7 @@ def detect_circles(
     if len(cand) == 0:
         return np.zeros((0, 3))
 
-    chosen = _greedy_cover(_members(B, cand), min_gain)
+    chosen = _greedy_cover(*_disc_runs(B, cand), min_gain)
 
     px = cand[chosen]
     return np.column_stack([

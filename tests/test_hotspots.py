@@ -113,7 +113,7 @@ def _lazy_greedy_reference(member, min_gain):
 
 @pytest.mark.parametrize("seed", range(6))
 def test_fast_counts_members_and_cover_match_the_direct_computation(seed):
-    from planner.hotspots import _greedy_cover, _members, _outside_counts
+    from planner.hotspots import _disc_runs, _greedy_cover, _outside_counts
 
     rng = np.random.default_rng(seed)
     n = int(rng.integers(20, 90))
@@ -131,7 +131,11 @@ def test_fast_counts_members_and_cover_match_the_direct_computation(seed):
     np.testing.assert_array_equal(outside, ref_outside)
     ry, rx = np.nonzero(B)
     direct = (rx[None, :] - c[:, :1]) ** 2 + (ry[None, :] - c[:, 1:2]) ** 2 <= c[:, 2:3] ** 2
-    member = _members(B, c)
+    a, b = _disc_runs(B, c)
+    member = np.zeros_like(direct)
+    for k in range(len(c)):
+        for lo, hi in zip(a[k], b[k], strict=True):
+            member[k, lo:hi] = True
     np.testing.assert_array_equal(member, direct)
     for min_gain in (1, 3, 10):
-        assert _greedy_cover(member, min_gain) == _lazy_greedy_reference(member, min_gain)
+        assert _greedy_cover(a, b, min_gain) == _lazy_greedy_reference(direct, min_gain)
