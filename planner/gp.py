@@ -10,15 +10,22 @@ posterior over the fixed test points X* is (eqs. 6, 7)
 
     M = K*^T (K + sigma_n^2 I)^-1 y,        S = K** - K*^T (K + sigma_n^2 I)^-1 K*,
 
-where K = k(X, X) and K* = k(X, X*). We keep the Cholesky factor L of K + sigma_n^2 I
-and z = L^-1 y. With V = L^-1 K*, M = V^T z and diag(S) = alpha^2 - sum(V^2, axis=0),
-so a new measurement adds one row v of V to both sums: `add` updates M and diag(S) in
-place, in O(n^2 + n n_test), instead of a refit's O(n^3 + n_test n^2).
+where K = k(X, X) and K* = k(X, X*). With L the Cholesky factor of K + sigma_n^2 I,
+z = L^-1 y and V = L^-1 K*, M = V^T z and diag(S) = alpha^2 - sum(V^2, axis=0), so a
+new measurement adds one row v of V to both sums: `add` updates M and diag(S) in place,
+in O(n^2 + n n_test), instead of a refit's O(n^3 + n_test n^2).
+
+We keep the inverse factor L^-1 rather than L: a new measurement appends the row
+(-w^T / d, 1 / d) to it (w and d below), so every solve with L is a product, and the
+module needs numpy alone (scipy.linalg's import costs a tenth of a second of every
+`gpht` start-up). Products with L^-1 lose a little accuracy against substitution with L
+when L is ill-conditioned; at the noise floor sigma_n^2 = 1e-6 they agree with
+scikit-learn's refit to 1e-8 (tests/test_gp.py).
 
 V itself (n x n_test, 1 GB at n = 500 on a 500 x 500 grid) is never stored: its new row
 is recomputed from the kernel. With l = L^-1 k(X, x) and pivot d,
 
-    v = (k(x, X*) - l^T V) / d = (k(x, X*) - K*^T w) / d,     w = L^-T l,
+    v = (k(x, X*) - l^T V) / d = (k(x, X*) - K*^T w) / d,     w = L^-T l = (L^-1)^T l,
 
 and K*^T w is one product with the kernel rows K*. On a regular test grid (the
 planner's, `planner.scenario.grid_points`) the kernel is separable,
@@ -42,8 +49,6 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-from scipy.linalg import solve_triangular
-from scipy.linalg.blas import dtrsv
 
 MAX_FULL_COVARIANCE_POINTS = 4000  # 4000^2 doubles = 128 MB
 
@@ -146,7 +151,7 @@ class IncrementalGP:
         n_test = len(self.test_points)
         self._X = np.empty((capacity, 2))
         self._y = np.empty(capacity)
-        self._L = np.zeros((capacity, capacity))
+        self._Li = np.zeros((capacity, capacity))  # L^-1, lower triangular
         self._z = np.empty(capacity)
         axes = grid_axes(self.test_points)
         self._rows: _GridRows | _DenseRows = (
@@ -173,16 +178,15 @@ class IncrementalGP:
 
     def _grow(self) -> None:
         cap, n = 2 * len(self._X), self._n
-        X, y, L, z = np.empty((cap, 2)), np.empty(cap), np.zeros((cap, cap)), np.empty(cap)
-        X[:n], y[:n], L[:n, :n], z[:n] = self._X[:n], self._y[:n], self._L[:n, :n], self._z[:n]
-        self._X, self._y, self._L, self._z = X, y, L, z
+        X, y, Li, z = np.empty((cap, 2)), np.empty(cap), np.zeros((cap, cap)), np.empty(cap)
+        X[:n], y[:n], Li[:n, :n], z[:n] = self._X[:n], self._y[:n], self._Li[:n, :n], self._z[:n]
+        self._X, self._y, self._Li, self._z = X, y, Li, z
         self._rows = self._rows.grown(cap, n)
 
     def _solve(self, b: np.ndarray, trans: int = 0) -> np.ndarray:
-        """L^-1 b (trans 0) or L^-T b (trans 1) by substitution on the first n rows."""
-        # BLAS on the transposed view: no checks or copies, a few microseconds a call,
-        # against tens for scipy.linalg.solve_triangular at the sizes of one add.
-        return dtrsv(self._L[: self._n, : self._n].T, b, lower=0, trans=1 - trans)
+        """L^-1 b (trans 0) or L^-T b (trans 1), b a vector or a matrix of columns."""
+        Li = self._Li[: self._n, : self._n]
+        return (Li.T if trans else Li) @ b
 
     def add(self, x: np.ndarray, y: float) -> None:
         """Condition on one measurement y at point x (shape (2,))."""
@@ -206,7 +210,7 @@ class IncrementalGP:
         z_new = (residual - float(l_row @ self._z[:n])) / d
 
         self._X[n], self._y[n] = x, y
-        self._L[n, :n], self._L[n, n] = l_row, d
+        self._Li[n, :n], self._Li[n, n] = u[:n] * (-1.0 / d), 1.0 / d
         self._z[n] = z_new
         self._n = n + 1
         self.mean -= g * (z_new / d)
@@ -237,9 +241,7 @@ class IncrementalGP:
         if self._n == 0:
             return prior, np.full(len(points), self.alpha**2)
         n = self._n
-        W = solve_triangular(
-            self._L[:n, :n], se_kernel(self._X[:n], points, self.alpha, self.beta), lower=True
-        )
+        W = self._solve(se_kernel(self._X[:n], points, self.alpha, self.beta))
         var = self.alpha**2 - np.sum(W * W, axis=0)
         return prior + W.T @ self._z[:n], np.maximum(var, 0.0)
 
@@ -255,6 +257,5 @@ class IncrementalGP:
         K = se_kernel(self.test_points, self.test_points, self.alpha, self.beta)
         if n == 0:
             return K
-        V = solve_triangular(self._L[:n, :n], se_kernel(
-            self._X[:n], self.test_points, self.alpha, self.beta), lower=True)
+        V = self._solve(se_kernel(self._X[:n], self.test_points, self.alpha, self.beta))
         return K - V.T @ V

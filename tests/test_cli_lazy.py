@@ -9,7 +9,7 @@ import sys
 from planner.cli import COMMANDS, build_parser
 
 HEAVY = ("matplotlib", "pymavlink", "mavsdk", "rerun", "dask", "distributed",
-         "scipy.interpolate", "scipy.ndimage", "scipy.sparse")
+         "scipy")
 
 PROBE = """
 import sys
@@ -53,7 +53,7 @@ def test_help_loads_no_numpy_and_lists_every_command():
     assert r.stdout.strip().splitlines()[-1] == "False"
 
 
-def test_sim_loads_neither_plotting_nor_mavlink_nor_rerun(small_config):
+def test_sim_loads_neither_plotting_nor_mavlink_nor_rerun_nor_scipy(small_config):
     r, heavy = loaded("sim", "--config", small_config)
     assert "STATUS 0" in r.stdout, r.stderr
     assert heavy == []
