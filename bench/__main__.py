@@ -3,9 +3,15 @@
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 
 from bench.report import FAILED
+from planner.processes import SINGLE_THREADED
+
+# In-process figures run as gpht runs: one BLAS thread (set before numpy loads).
+for _key, _value in SINGLE_THREADED.items():
+    os.environ.setdefault(_key, _value)
 
 SECTIONS = ["bench.core_bench", "bench.stub_bench", "bench.replay_bench", "bench.run_bench"]
 

@@ -53,13 +53,18 @@ def _cell(binary_map: np.ndarray, extent: Extent) -> tuple[float, float]:
     return (extent[1] - extent[0]) / (nx - 1), (extent[3] - extent[2]) / (ny - 1)
 
 
+def _clamp(a: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """np.clip without its per-call checks, which cost more than the clipping here."""
+    return np.minimum(np.maximum(a, lo), hi)
+
+
 def _outside_counts(B: np.ndarray, circles_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per circle (rounded to whole pixels): the grid cells inside it, and those of them
     outside the region. Each disc is a stack of row spans, and each span's count is a
     difference of row-wise prefix sums, so the cost is O(candidates x radius)."""
     ny, nx = B.shape
-    cx = np.clip(np.rint(circles_px[:, 0]).astype(np.intp), 0, nx - 1)
-    cy = np.clip(np.rint(circles_px[:, 1]).astype(np.intp), 0, ny - 1)
+    cx = _clamp(np.rint(circles_px[:, 0]).astype(np.intp), 0, nx - 1)
+    cy = _clamp(np.rint(circles_px[:, 1]).astype(np.intp), 0, ny - 1)
     r = np.rint(circles_px[:, 2]).astype(np.intp)
     pad = int(r.max()) + 1
     # Row prefix sums of "on the grid" (low 16 bits) and "outside the region" (high
@@ -94,7 +99,7 @@ def _disc_runs(B: np.ndarray, cand: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     reach = int(np.ceil(cand[:, 2].max())) + 1
     y = np.floor(cand[:, 1:2]).astype(np.intp) + np.arange(-reach, reach + 1)[None, :]
     on_grid = (y >= 0) & (y < ny)
-    y = np.clip(y, 0, ny - 1)
+    y = _clamp(y, 0, ny - 1)
     dy2 = (y - cand[:, 1:2]) ** 2
 
     def inside(x: np.ndarray) -> np.ndarray:
@@ -113,8 +118,8 @@ def _disc_runs(B: np.ndarray, cand: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     before = np.zeros((ny, nx + 1), np.intp)
     np.cumsum(B, axis=1, out=before[:, 1:])
     first = np.concatenate([[0], np.cumsum(before[:, -1])[:-1]])
-    a = first[y] + before[y, np.clip(lo, 0, nx).astype(np.intp)]
-    b = first[y] + before[y, np.clip(hi + 1, 0, nx).astype(np.intp)]
+    a = first[y] + before[y, _clamp(lo, 0, nx).astype(np.intp)]
+    b = first[y] + before[y, _clamp(hi + 1, 0, nx).astype(np.intp)]
     b = np.where(on_grid, np.maximum(a, b), a)  # rows off the grid: empty runs
     return a, b
 
