@@ -204,9 +204,10 @@ def scale() -> None:
 
 
 def step_table() -> None:
-    """The cost of one agent step (GP update, map, circles, relocation) with n
-    measurements already taken, for a few grid sizes: what to expect when sizing a
-    mission. One GP per grid, grown through the checkpoints."""
+    """What one agent step costs with n measurements already taken, for a few grid sizes,
+    to size a mission: the GP update alone, and the whole step (update, map, circles,
+    relocation) with the circles recomputed (a step whose map did not change skips them).
+    One GP per grid, grown through the checkpoints; medians of 3."""
     from planner.agent import AgentConfig, condition, new_agent, step
     from planner.scenario import validate
     from planner.sharing import Measurement
@@ -214,30 +215,37 @@ def step_table() -> None:
     ns = (10, 30, 100, 300, 1000)
     grids = (50, 100, 200, 500)
     rng = np.random.default_rng(5)
-    table = {}
+    field = lambda p: np.sin(2 * np.pi * p[..., 0]) + np.cos(4 * np.pi * p[..., 1])  # noqa: E731
+    update, whole = {}, {}
     for grid in grids:
         s = validate({"scenario": {"agents": 1, "n_trn": 2000}, "domain": {"grid": grid},
                       "sharing": {"mode": "none"}})
         cfg = AgentConfig.from_scenario(s, 1, "gpht")
         pts = rng.random((max(ns) + 50, 2))
         state = new_agent(cfg, pts[max(ns):], np.array([0.5, 0.5]))
-        field = lambda p: np.sin(2 * np.pi * p[..., 0]) + np.cos(4 * np.pi * p[..., 1])  # noqa: E731
-        done = 0
+        step(state, state.plan[0], float(field(state.plan[0])))  # warm-up, not timed
+        seq = 0
         for n in ns:
-            for i in range(done, n):
-                condition(state, Measurement(99, i, *pts[i], float(field(pts[i]))))
-            done = n
-            times = []
+            while state.gp.n < n:
+                condition(state, Measurement(99, seq, *pts[seq], float(field(pts[seq]))))
+                seq += 1
+            adds, steps = [], []
             for _ in range(3):
+                x = rng.random(2)
+                t = time.perf_counter()
+                state.gp.add(x, float(field(x)))
+                adds.append(time.perf_counter() - t)
+                state.binary_map = None  # force the circles
                 p = state.plan[0]
                 t = time.perf_counter()
                 step(state, p, float(field(p)))
-                times.append(time.perf_counter() - t)
-            table[grid, n] = float(np.median(times))
-    print("       step cost (ms) by measurements n (rows) and grid (columns, n_test = side^2):")
-    print("       " + f"{'n':>6}" + "".join(f"{f'{g}x{g}':>10}" for g in grids))
-    for n in ns:
-        print("       " + f"{n:>6}" + "".join(f"{table[g, n] * 1e3:>10.2f}" for g in grids))
+                steps.append(time.perf_counter() - t)
+            update[grid, n], whole[grid, n] = float(np.median(adds)), float(np.median(steps))
+    for title, table in (("GP update", update), ("whole step, circles recomputed", whole)):
+        print(f"       {title} (ms), by measurements n (rows) and grid (n_test = side^2):")
+        print("       " + f"{'n':>6}" + "".join(f"{f'{g}x{g}':>10}" for g in grids))
+        for n in ns:
+            print("       " + f"{n:>6}" + "".join(f"{table[g, n] * 1e3:>10.2f}" for g in grids))
     sys.stdout.flush()
 
 
