@@ -50,12 +50,16 @@ def _load(path: Path, key: str) -> tuple[bool, Any]:
 
 def _store(path: Path, key: str, job: Any, result: Any) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        pickle.dump({"key": key, "job": job, "result": result}, f,
-                    protocol=pickle.HIGHEST_PROTOCOL)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            pickle.dump({"key": key, "job": job, "result": result}, f,
+                        protocol=pickle.HIGHEST_PROTOCOL)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:  # Ctrl-C mid-write included: leave no half-written file behind
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def run(
