@@ -74,10 +74,12 @@ def detect() -> None:
     new = [hotspots.detect_circles(B, extent, 0.05, 0.15) for B in maps]
     old = [before.detect_circles(B, extent, 0.05, 0.15) for B in maps]
     same = sum(np.array_equal(a, b) for a, b in zip(new, old, strict=True))
-    t_new = np.mean([_best_time(lambda B=B: hotspots.detect_circles(B, extent, 0.05, 0.15), 5)
-                     for B in maps])
-    t_old = np.mean([_best_time(lambda B=B: before.detect_circles(B, extent, 0.05, 0.15), 5)
-                     for B in maps])
+    # Each map timed by both in turn (best of 5), so that a change in the machine's load
+    # falls on both alike.
+    pairs = [(_best_time(lambda B=B: hotspots.detect_circles(B, extent, 0.05, 0.15), 5),
+              _best_time(lambda B=B: before.detect_circles(B, extent, 0.05, 0.15), 5))
+             for B in maps]
+    t_new, t_old = np.mean(pairs, axis=0)
     cov = np.array([hotspots.coverage(c, B, extent) for c, B in zip(new, maps, strict=True)])
     cov_old = np.array([hotspots.coverage(c, B, extent)
                         for c, B in zip(old, maps, strict=True)])
@@ -142,8 +144,10 @@ def gp_update() -> None:
           f"({bandwidth / 1e9:.1f} GB/s here)", flush=True)
 
 
+# Peak memory is VmHWM, the high-water mark of this process's own address space: unlike
+# getrusage's ru_maxrss it does not inherit the parent's peak across fork and exec.
 _CHILD = """
-import json, resource, sys, time
+import json, sys, time
 from planner.scenario import load, validate
 from planner.simulate import simulate
 spec = json.loads(sys.argv[1])
@@ -151,8 +155,8 @@ s = load(spec["config"]) if "config" in spec else validate(spec["raw"])
 t = time.perf_counter()
 rec = simulate(s, spec["method"])
 dt = time.perf_counter() - t
-print(json.dumps({"seconds": dt, "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-                  / 1024, "team": rec.team()}))
+hwm = next(l for l in open("/proc/self/status") if l.startswith("VmHWM:"))
+print(json.dumps({"seconds": dt, "peak_mb": int(hwm.split()[1]) / 1024, "team": rec.team()}))
 """
 
 
@@ -174,9 +178,10 @@ def paper_experiment() -> None:
          "in process, metrics every step; target <= 0.5 s", ok=r["seconds"] <= 0.5)
     line("paper experiment peak memory", f"{r['peak_mb']:.0f} MB", "target < 300 MB",
          ok=r["peak_mb"] < 300)
+    from planner.processes import SINGLE_THREADED
+
     gpht = [sys.executable, "-m", "planner.cli"]
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    env = {k: v for k, v in os.environ.items() if k not in SINGLE_THREADED}  # as a user runs it
 
     def command(*argv: str) -> None:
         subprocess.run([*gpht, *argv], capture_output=True, check=True, cwd=REPO, env=env,

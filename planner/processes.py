@@ -55,8 +55,10 @@ def free_udp_ports(count: int, consecutive: bool = False) -> list[int]:
 # One BLAS thread per child unless the caller chose otherwise: N planners and the stub
 # already run in parallel, and the GP's products (at most n_trn rows against the test
 # grid) are too small to gain from threads. Measured here on 2 cores: the paper agent's step
-# took 3x longer with OpenBLAS's default threads, and much longer under load.
-SINGLE_THREADED = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+# took 3x longer with OpenBLAS's default threads, and much longer under load. OpenCV's
+# HoughCircles likewise: one thread used a quarter less CPU per call and was faster.
+SINGLE_THREADED = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+                   "OPENCV_FOR_THREADS_NUM": "1"}
 
 
 def child_env() -> dict[str, str]:
