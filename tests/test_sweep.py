@@ -78,8 +78,10 @@ def cluster(tmp_path: Path):
     def start(name: str, *argv: str) -> subprocess.Popen:
         logs[name] = tmp_path / f"{name}.log"
         with open(logs[name], "w") as log:
+            # Scratch space and lock files in the test's folder, not the shared /tmp.
+            env = {**child_env(), "DASK_TEMPORARY_DIRECTORY": str(tmp_path)}
             p = subprocess.Popen([DASK, *argv], stdout=log, stderr=subprocess.STDOUT,
-                                 stdin=subprocess.DEVNULL, env=child_env(), cwd=tmp_path)
+                                 stdin=subprocess.DEVNULL, env=env, cwd=tmp_path)
         procs.append(p)
         return p
 
