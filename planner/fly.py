@@ -129,6 +129,7 @@ class Planner:
     latencies_ms: list[float] = field(default_factory=list)
     link_down: float | None = None  # since when no heartbeat came (monotonic)
     ahead_since: float | None = None  # since when the vehicle is past our next point
+    refill_since: float | None = None  # since when a refill waits for late events
     rebooted: bool = False
     last_reached: tuple[int, float] | None = None  # (seq, receive time) of the newest
     plan_version: int = 0  # the stored plan version the state's plan is
@@ -622,10 +623,19 @@ class Planner:
         left = sum(self.slot_of(p) is not None for p in ahead)
         if 0 < left <= WINDOW_REFILL and left < len(self.state.plan):
             # Points it passed unreported come first in the plan: measure them from the
-            # reading history where it can, so the next window does not send it back.
-            self.measure_passed(last.points[:max(0, seq - first)], time.monotonic())
+            # reading history where it can, so the next window does not send it back;
+            # and give their reached events, which may still be on the way, a moment.
+            passed = last.points[:max(0, seq - first)]
+            self.measure_passed(passed, time.monotonic())
             if self.done:
                 return
+            now = time.monotonic()
+            if any(self.slot_of(p) is not None for p in passed):
+                if self.refill_since is None:
+                    self.refill_since = now
+                if now - self.refill_since < AHEAD_GRACE_S:
+                    return
+            self.refill_since = None
             self.upload("next window")
             return
         if left:
