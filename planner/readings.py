@@ -9,8 +9,10 @@ order: a reading that comes after the MISSION_ITEM_REACHED it belongs to is foun
 same way, a second copy is the same
 sample, and a lost one leaves the next nearest (or none, and the point is flown again).
 
-With the virtual sensor (a vehicle without one, like SITL) every reported position is a
-reading: the scenario's field sampled where the vehicle was.
+With the virtual sensor (a vehicle without one, like SITL) the vehicle's reported track
+is the sensor: the scenario's field is sampled at the track's closest approach to the
+point, between the two position samples around it, as a real sensor streaming fast
+enough would have read it.
 """
 
 from __future__ import annotations
@@ -97,7 +99,10 @@ class Tagger:
         value = values[i]
         if value is None:
             assert self.virtual_field is not None
-            value = float(self.virtual_field(np.array([x[j], y[j]])))
+            t = np.array([times[k] for k in keep], dtype=float)
+            xj, yj, tj, dj = closest_approach(point, x, y, t, j, self.frame.metres_per_unit)
+            value = float(self.virtual_field(np.array([xj, yj])))
+            return Tagged(xj, yj, value, int(round(tj)), dj)
         return Tagged(float(x[j]), float(y[j]), float(value), times[i], float(d[j]))
 
     def use(self, tagged: Tagged) -> None:
@@ -106,3 +111,24 @@ class Tagger:
     def forget(self) -> None:
         """The vehicle rebooted: its clock starts again, old times mean nothing."""
         self.used.clear()
+
+
+def closest_approach(point: np.ndarray, x: np.ndarray, y: np.ndarray, t: np.ndarray, j: int,
+                     metres_per_unit: float) -> tuple[float, float, float, float]:
+    """(x, y, time, distance in metres) of the point of the track nearest to `point`, on
+    the legs from sample j to its neighbours (samples closer in time than MAX_GAP_MS)."""
+    best = (float(x[j]), float(y[j]), float(t[j]),
+            float(np.hypot(x[j] - point[0], y[j] - point[1]) * metres_per_unit))
+    for k in (j - 1, j + 1):
+        if not 0 <= k < len(x) or abs(t[k] - t[j]) > MAX_GAP_MS:
+            continue
+        dx, dy = x[k] - x[j], y[k] - y[j]
+        length2 = dx * dx + dy * dy
+        if length2 == 0:
+            continue
+        u = float(np.clip(((point[0] - x[j]) * dx + (point[1] - y[j]) * dy) / length2, 0, 1))
+        px, py = float(x[j] + u * dx), float(y[j] + u * dy)
+        dist = float(np.hypot(px - point[0], py - point[1]) * metres_per_unit)
+        if dist < best[3]:
+            best = (px, py, float(t[j] + u * (t[k] - t[j])), dist)
+    return best

@@ -1,0 +1,93 @@
+"""Geotagging by vehicle time: the reading for a planned point is the one taken nearest to
+it, placed on the interpolated track, whatever order the link delivered the messages in."""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import pytest
+
+from planner.readings import Tagger
+from vehicle_io.geodesy import GeoFrame
+from vehicle_io.geotag import History, position_at
+from vehicle_io.telemetry import Position, SensorReading
+
+FRAME = GeoFrame(-35.0, 149.0, 500.0, (0.0, 1.0), (0.0, 1.0), 100.0)  # 100 m side
+
+
+def track(n: int = 50, dt_ms: int = 200) -> list[Position]:
+    """A straight east-going pass along y = 0.5 at 5 m/s: x = 0.2 .. 0.7."""
+    out = []
+    for k in range(n):
+        x = 0.2 + 0.01 * k
+        lat, lon, _ = FRAME.to_geodetic(x, 0.5)
+        out.append(Position(float(lat), float(lon), 20.0, 520.0, 1000 + k * dt_ms, 0.0))
+    return out
+
+
+def readings(positions: list[Position], every: int = 1) -> list[SensorReading]:
+    return [SensorReading("FIELD", float(p.time_boot_ms), p.time_boot_ms, 0.0)
+            for p in positions[::every]]
+
+
+def history(items, order) -> History:
+    h = History()
+    for i in order:
+        h.add(items[i])
+    return h
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_arrival_order_and_duplicates_change_nothing(seed):
+    pos = track()
+    rd = readings(pos, every=3)
+    rng = random.Random(seed)
+    shuffled_p = list(range(len(pos))) * 2  # every message twice
+    shuffled_r = list(range(len(rd))) * 2
+    rng.shuffle(shuffled_p)
+    rng.shuffle(shuffled_r)
+    in_order = Tagger(FRAME, near_m=3.0).nearest(np.array([0.401, 0.5]), history(
+        pos, range(len(pos))), history(rd, range(len(rd))), at_ms=5000)
+    reordered = Tagger(FRAME, near_m=3.0).nearest(np.array([0.401, 0.5]), history(
+        pos, shuffled_p), history(rd, shuffled_r), at_ms=5000)
+    assert in_order == reordered
+    assert in_order is not None and in_order.distance_m < 1.6  # readings every 1.5 m
+
+
+def test_a_used_reading_measures_no_second_point():
+    pos = track()
+    rd = readings(pos)
+    tagger = Tagger(FRAME, near_m=3.0)
+    hp, hr = history(pos, range(len(pos))), history(rd, range(len(rd)))
+    first = tagger.nearest(np.array([0.40, 0.5]), hp, hr, at_ms=5000)
+    tagger.use(first)
+    second = tagger.nearest(np.array([0.40, 0.5]), hp, hr, at_ms=5000)
+    assert second is not None and second.time_boot_ms != first.time_boot_ms
+
+
+def test_no_reading_near_the_point_is_none():
+    pos = track()
+    hp, hr = history(pos, range(len(pos))), history(readings(pos), range(len(pos)))
+    assert Tagger(FRAME, near_m=3.0).nearest(np.array([0.40, 0.6]), hp, hr, 5000) is None
+
+
+def test_virtual_sensor_samples_the_closest_approach_between_samples():
+    pos = track(dt_ms=1000)  # samples 1 m apart in x... every 0.01 units = 1 m
+    hp = history(pos, range(len(pos)))
+    field = lambda p: float(p[0] + 10 * p[1])  # noqa: E731
+    t = Tagger(FRAME, near_m=3.0, virtual_field=field).nearest(
+        np.array([0.4049, 0.51]), hp, History(), at_ms=20_000)
+    assert t is not None
+    assert t.x == pytest.approx(0.4049, abs=1e-6) and t.y == pytest.approx(0.5, abs=1e-6)
+    assert t.distance_m == pytest.approx(1.0, abs=1e-3)
+    assert t.value == pytest.approx(0.4049 + 5.0, abs=1e-5)
+
+
+def test_position_is_interpolated_and_never_extrapolated():
+    pos = track()
+    h = history(pos, range(len(pos)))
+    mid = position_at(h, 1100, max_gap_ms=500)
+    assert mid is not None and mid.lon == pytest.approx((pos[0].lon + pos[1].lon) / 2)
+    assert position_at(h, pos[-1].time_boot_ms + 10, max_gap_ms=500) is None
+    assert position_at(h, 1100, max_gap_ms=50) is None  # samples too far apart
