@@ -49,6 +49,12 @@ def add_parser(sub) -> None:
                    help="drop probability per packet and direction (default 0)")
     p.add_argument("--latency", type=float, default=0.0, metavar="MS",
                    help="delay per packet and direction in ms (default 0)")
+    p.add_argument("--jitter", type=float, default=0.0, metavar="MS",
+                   help="further delay per packet and direction, uniform in 0..MS, so "
+                        "packets overtake each other (default 0)")
+    p.add_argument("--duplicate", type=float, default=0.0, metavar="P",
+                   help="probability per packet and direction of delivering it twice "
+                        "(default 0)")
     p.add_argument("--seed", type=int, default=None, help="seed for homes, loss and noise")
     p.add_argument("--rate", type=float, default=10.0,
                    help="position/attitude rate in simulated Hz (default 10)")
@@ -93,12 +99,13 @@ def _parse_out(text: str) -> tuple[str, int]:
 
 
 def build(args) -> tuple[list[SimVehicle], TruthLog | None]:
-    for name, lo, hi in (("--loss", 0, 1), ("--speedup", 1e-3, 1e5), ("--step", 1e-4, 1.0)):
+    for name, lo, hi in (("--loss", 0, 1), ("--duplicate", 0, 1), ("--speedup", 1e-3, 1e5),
+                         ("--step", 1e-4, 1.0)):
         value = getattr(args, name[2:].replace("-", "_"))
         if not lo <= value <= hi:
             raise GphtError(f"{name}: must be in [{lo}, {hi}], got {value}")
-    if args.latency < 0 or args.rate <= 0 or args.sensor_rate < 0:
-        raise GphtError("--latency, --rate and --sensor-rate must be positive")
+    if args.latency < 0 or args.jitter < 0 or args.rate <= 0 or args.sensor_rate < 0:
+        raise GphtError("--latency, --jitter, --rate and --sensor-rate must be positive")
     s = _scenario(args)
     n = s.scenario["agents"]
     if not 1 <= n <= 250:
@@ -134,6 +141,7 @@ def build(args) -> tuple[list[SimVehicle], TruthLog | None]:
                 bind=None if out else (args.host, args.port + i),
                 out=(out[0], out[1] + i) if out else None,
                 loss=args.loss, latency_s=args.latency / 1000.0,
+                jitter_s=args.jitter / 1000.0, duplicate=args.duplicate,
                 rng=random.Random(rng.random()), signing_key=key,
             )
         except OSError as exc:

@@ -3,9 +3,11 @@ fault injection.
 
 By default the endpoint listens on its own port and answers whichever address last sent
 to it (as ArduPilot SITL does); with `out` set it sends to a fixed ground-station address
-instead. `loss` drops each datagram in each direction with that probability and
-`latency_s` delays it. Non-MAVLink bytes, bad CRCs and unknown message ids are counted
-and dropped; nothing a peer sends can raise out of `receive`.
+instead. Faults, each way and per datagram: `loss` drops it with that probability,
+`latency_s` delays it, `jitter_s` delays it by a further uniform 0..jitter_s (so
+datagrams overtake each other), and `duplicate` sends it twice with that probability
+(each copy with its own delay). Non-MAVLink bytes, bad CRCs and unknown message ids are
+counted and dropped; nothing a peer sends can raise out of `receive`.
 
 With `signing_key` the endpoint signs everything it sends and accepts only correctly
 signed, fresh messages (`vehicle_io.signing`); the refused ones are counted as
@@ -15,11 +17,12 @@ accepted message, so nobody without the key can take the link over.
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import os
 import random
 import socket
 import time
-from collections import deque
 from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -38,6 +41,8 @@ class Counters:
     tx_packets: int = 0
     dropped_rx: int = 0
     dropped_tx: int = 0
+    duplicated_rx: int = 0  # datagrams delivered twice by the --duplicate fault
+    duplicated_tx: int = 0
     bad_bytes: int = 0
     crc_errors: int = 0
     truncated: int = 0  # datagrams ending inside a frame (the rest is not awaited)
@@ -66,6 +71,8 @@ class Endpoint:
         latency_s: float = 0.0,
         rng: random.Random | None = None,
         signing_key: bytes | None = None,
+        jitter_s: float = 0.0,
+        duplicate: float = 0.0,
     ) -> None:
         self.sysid = sysid
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -76,10 +83,15 @@ class Endpoint:
         self.peer: tuple[str, int] | None = out
         self.loss = loss
         self.latency_s = latency_s
+        self.jitter_s = jitter_s
+        self.duplicate = duplicate
         self.rng = rng or random.Random(sysid)
         self.counters = Counters()
-        self._outbox: deque[tuple[float, bytes]] = deque()
-        self._inbox: deque[tuple[float, bytes, tuple[str, int]]] = deque()
+        # Delayed datagrams as heaps of (due, arrival number, ...): with jitter they
+        # come due in another order than they were queued.
+        self._order = itertools.count()
+        self._outbox: list[tuple[float, int, bytes]] = []
+        self._inbox: list[tuple[float, int, bytes, tuple[str, int]]] = []
         # pymavlink writes every packed message to `file`; we are that file.
         self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=AUTOPILOT_COMPONENT)
         self.mav.robust_parsing = True
@@ -97,17 +109,31 @@ class Endpoint:
     def close(self) -> None:
         self.sock.close()
 
+    def _copies(self) -> int:
+        """How many times the link delivers one datagram: 0 (lost), 1, or 2."""
+        if self.loss and self.rng.random() < self.loss:
+            return 0
+        return 2 if self.duplicate and self.rng.random() < self.duplicate else 1
+
+    def _delay(self) -> float:
+        return self.latency_s + (self.rng.uniform(0.0, self.jitter_s) if self.jitter_s else 0.0)
+
     # pymavlink's MAVLink.send() calls this with each packed message.
     def write(self, buf: bytes) -> None:
         if self.peer is None:
             return  # nobody to talk to yet, as a SITL vehicle before its first packet
-        if self.loss and self.rng.random() < self.loss:
+        copies = self._copies()
+        if copies == 0:
             self.counters.dropped_tx += 1
             return
-        if self.latency_s:
-            self._outbox.append((time.monotonic() + self.latency_s, bytes(buf)))
-        else:
-            self._send(bytes(buf))
+        self.counters.duplicated_tx += copies - 1
+        for _ in range(copies):
+            delay = self._delay()
+            if delay > 0:
+                heapq.heappush(self._outbox, (time.monotonic() + delay, next(self._order),
+                                              bytes(buf)))  # fmt: skip
+            else:
+                self._send(bytes(buf))
 
     def _send(self, buf: bytes) -> None:
         if self.peer is None:
@@ -124,7 +150,7 @@ class Endpoint:
         if self.signing is not None:
             self.signing.keep_up_with_clock()
         while self._outbox and self._outbox[0][0] <= now:
-            self._send(self._outbox.popleft()[1])
+            self._send(heapq.heappop(self._outbox)[2])
 
     def next_due(self) -> float | None:
         due = [q[0][0] for q in (self._outbox, self._inbox) if q]
@@ -140,13 +166,16 @@ class Endpoint:
             except OSError:
                 continue  # e.g. ICMP unreachable reported on a UDP socket
             self.counters.rx_packets += 1
-            if self.loss and self.rng.random() < self.loss:
+            copies = self._copies()
+            if copies == 0:
                 self.counters.dropped_rx += 1
                 continue
-            self._inbox.append((now + self.latency_s, data, addr))
+            self.counters.duplicated_rx += copies - 1
+            for _ in range(copies):
+                heapq.heappush(self._inbox, (now + self._delay(), next(self._order), data, addr))
         messages: list[mavlink.MAVLink_message] = []
         while self._inbox and self._inbox[0][0] <= now:
-            _, data, addr = self._inbox.popleft()
+            _, _, data, addr = heapq.heappop(self._inbox)
             messages.extend(self._parse(data, addr))
         return messages
 

@@ -208,6 +208,47 @@ def test_loss_and_latency_flags():
     assert rtt >= 0.3  # 150 ms each way is a lower bound, whatever the machine's speed
 
 
+def echoes(c, n: int) -> list[int]:
+    """Send n TIMESYNC requests numbered 1..n; the ts1 of each answer, in arrival order."""
+    while c.recv_match(blocking=False) is not None:
+        pass
+    for i in range(1, n + 1):
+        c.mav.timesync_send(0, i)
+        time.sleep(0.002)
+    got = []
+    while (m := c.recv_match(type="TIMESYNC", blocking=True, timeout=1.0)) is not None:
+        got.append(m.ts1)
+    return got
+
+
+def inversions(seq: list[int]) -> int:
+    return sum(a > b for a, b in zip(seq, seq[1:], strict=False))
+
+
+@pytest.mark.timeout(60)
+def test_jitter_reorders_and_duplicate_repeats():
+    clean = start()
+    try:
+        plain = echoes(gcs(clean.port), 150)
+    finally:
+        status, _ = clean.stop()
+    assert status == 0
+    assert plain == list(range(1, 151))  # the control: in order, once each
+    s = start("--jitter", "80", "--duplicate", "0.2", "--seed", "5")
+    try:
+        got = echoes(gcs(s.port), 150)
+    finally:
+        status, out = s.stop()
+    assert status == 0
+    assert set(got) <= set(range(1, 151))
+    assert inversions(got) > 10  # answers overtook each other
+    twice = [i for i in set(got) if got.count(i) > 1]
+    assert len(twice) > 5  # some requests or answers were delivered twice
+    link = next(ln for ln in out.splitlines() if ln.startswith("vehicle 1 link"))
+    counts = dict(kv.split("=") for kv in link.split()[3:])
+    assert int(counts["duplicated_rx"]) > 0 and int(counts["duplicated_tx"]) > 0
+
+
 @pytest.mark.timeout(90)
 def test_reading_before_reached_and_truth_log(tmp_path):
     log = tmp_path / "truth.jsonl"
