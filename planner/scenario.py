@@ -174,6 +174,9 @@ SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
         "sensor": (_choice(("vehicle", "virtual")), "vehicle"),
         "sensor_name": (_str, "FIELD"),
         "sensor_noise": (_num(0), 0.0),
+        # The stub's sensor streams NAMED_VALUE_FLOAT at this rate (simulated Hz; 0: off),
+        # besides the reading it sends at each reached waypoint.
+        "sensor_rate_hz": (_num(0, 1000), 2.0),
     },
 }
 

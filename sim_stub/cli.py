@@ -58,8 +58,10 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=None, help="seed for homes, loss and noise")
     p.add_argument("--rate", type=float, default=10.0,
                    help="position/attitude rate in simulated Hz (default 10)")
-    p.add_argument("--sensor-rate", type=float, default=2.0,
-                   help="NAMED_VALUE_FLOAT rate in simulated Hz (default 2)")
+    p.add_argument("--sensor-rate", type=float, default=None,
+                   help="NAMED_VALUE_FLOAT rate in simulated Hz, 0 for none besides the "
+                        "reading at each reached waypoint (default: the scenario's "
+                        "vehicle.sensor_rate_hz, 2)")
     p.add_argument("--gps-delay", type=float, default=2.0,
                    help="simulated seconds before a 3-D GPS fix (default 2)")
     p.add_argument("--step", type=float, default=0.02,
@@ -104,7 +106,7 @@ def build(args) -> tuple[list[SimVehicle], TruthLog | None]:
         value = getattr(args, name[2:].replace("-", "_"))
         if not lo <= value <= hi:
             raise GphtError(f"{name}: must be in [{lo}, {hi}], got {value}")
-    if args.latency < 0 or args.jitter < 0 or args.rate <= 0 or args.sensor_rate < 0:
+    if args.latency < 0 or args.jitter < 0 or args.rate <= 0 or (args.sensor_rate or 0) < 0:
         raise GphtError("--latency, --jitter, --rate and --sensor-rate must be positive")
     s = _scenario(args)
     n = s.scenario["agents"]
@@ -115,7 +117,8 @@ def build(args) -> tuple[list[SimVehicle], TruthLog | None]:
     persona = PERSONALITIES[args.personality]
     w, vt = s.world, s.vehicle
     cfg = StubConfig(
-        personality=persona, position_hz=args.rate, sensor_hz=args.sensor_rate,
+        personality=persona, position_hz=args.rate,
+        sensor_hz=vt["sensor_rate_hz"] if args.sensor_rate is None else args.sensor_rate,
         sensor_name=vt["sensor_name"], sensor_noise=vt["sensor_noise"],
         gps_delay_s=args.gps_delay, max_alt_m=w["max_altitude_m"],
         fence_margin_m=w["fence_margin_m"],

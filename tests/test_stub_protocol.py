@@ -249,6 +249,33 @@ def test_jitter_reorders_and_duplicate_repeats():
     assert int(counts["duplicated_rx"]) > 0 and int(counts["duplicated_tx"]) > 0
 
 
+def reading_times(c, n: int) -> list[int]:
+    return [expect(c, "NAMED_VALUE_FLOAT").time_boot_ms for _ in range(n)]
+
+
+@pytest.mark.timeout(60)
+def test_sensor_rate_from_scenario(tmp_path):
+    cfg = tmp_path / "sensor.toml"
+    cfg.write_text("[vehicle]\nsensor_rate_hz = 5\n")
+    s = StubProcess("--config", str(cfg), "--speedup", "1")
+    try:
+        times = reading_times(gcs(s.port), 12)
+    finally:
+        status, _ = s.stop()
+    assert status == 0
+    gaps = sorted(b - a for a, b in zip(times, times[1:], strict=False))
+    assert 150 <= gaps[len(gaps) // 2] <= 260  # 5 Hz of vehicle time
+    # --sensor-rate overrides the scenario; 0 leaves only the readings at waypoints.
+    s = StubProcess("--config", str(cfg), "--speedup", "1", "--sensor-rate", "0")
+    try:
+        c = gcs(s.port)
+        assert c.recv_match(type="HEARTBEAT", blocking=True, timeout=3) is not None
+        assert c.recv_match(type="NAMED_VALUE_FLOAT", blocking=True, timeout=2) is None
+    finally:
+        status, _ = s.stop()
+    assert status == 0
+
+
 @pytest.mark.timeout(90)
 def test_reading_before_reached_and_truth_log(tmp_path):
     log = tmp_path / "truth.jsonl"
