@@ -147,6 +147,11 @@ class UploadTx(_MissionTx):
                     )
                 self.finish(len(self.wanted))
                 return
+            if msg.type == mavlink.MAV_MISSION_INVALID_SEQUENCE:
+                # ArduPilot answers an item it did not ask for (our re-send of one it
+                # already has, or a late copy) with this, and goes on with the upload:
+                # it asks for the item it wants again.
+                return
             name = _result_name(msg.type)
             raise MissionRejectedError(
                 f"mission rejected by system {self.target_system}: {name}", msg.type, name
