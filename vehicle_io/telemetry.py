@@ -218,7 +218,11 @@ class Telemetry:
                 events.append(Rebooted(boot, now))
                 self.position_history.clear()
                 self.reading_history.clear()
+                # What the old boot reported says nothing of the new one: a rebooted
+                # autopilot is on the ground until it says otherwise.
                 self.position = None
+                self.landed_state = mavlink.MAV_LANDED_STATE_UNDEFINED
+                self.mission_seq = self.mission_current_received = None
                 self.time_boot_ms = boot
             else:
                 # A late message carries an older time: the clock is the newest seen.
