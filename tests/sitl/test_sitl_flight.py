@@ -43,6 +43,12 @@ TEAM = ONE.replace('name = "sitl-one"', 'name = "sitl-team"').replace(
     "n_trn = 8", "n_trn = 6")
 
 
+def speedup_of(autopilot: str) -> float:
+    """ArduCopter SITL is lockstep (a slow machine only slows it); PX4's SIH runs against
+    the clock and misses its deadlines on 2 busy cores at high speedups."""
+    return 10.0 if autopilot == "ardupilot" else 3.0
+
+
 def logs(r: subprocess.CompletedProcess, out: Path) -> str:
     """What went wrong, for an assertion message: the runner's and the planner's output."""
     log = out / "agent-1.log"
@@ -78,7 +84,7 @@ def test_one_agent_flies_the_mission(autopilot, tmp_path):
     cfg = tmp_path / "one.toml"
     cfg.write_text(ONE)
     out = tmp_path / "run"
-    r = runner("one", autopilot, cfg, out)
+    r = runner("one", autopilot, cfg, out, speedup_of(autopilot))
     assert r.returncode == 0, logs(r, out)
     db = check_flown(out, 8)
     ups = list(db.execute("SELECT outcome, transfer FROM uploads"))
@@ -92,7 +98,7 @@ def test_planner_killed_and_resumed(autopilot, tmp_path):
     cfg = tmp_path / "one.toml"
     cfg.write_text(ONE)
     out = tmp_path / "run"
-    r = runner("kill", autopilot, cfg, out)
+    r = runner("kill", autopilot, cfg, out, speedup_of(autopilot))
     assert r.returncode == 0, logs(r, out)
     assert "planner killed" in r.stdout
     db = check_flown(out, 8)
@@ -104,7 +110,7 @@ def test_autopilot_rebooted_mid_mission(autopilot, tmp_path):
     cfg = tmp_path / "one.toml"
     cfg.write_text(ONE)
     out = tmp_path / "run"
-    r = runner("reboot", autopilot, cfg, out)
+    r = runner("reboot", autopilot, cfg, out, speedup_of(autopilot))
     assert r.returncode == 0, logs(r, out)
     db = check_flown(out, 8)
     if autopilot == "px4":
