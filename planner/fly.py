@@ -356,6 +356,8 @@ class Planner:
                     self.event("gap", "measured a point passed unreported from the "
                                       "reading history")
                     changed |= self.measure(p, passed, head.event.received)
+            if self.slot_of(head.point) is None:
+                continue  # a step above relocated it: it is no longer a planned point
             if tag is None:
                 self.event("no-reading", "no reading near a reached point; flown again later")
                 self.move_to_end(head.point)

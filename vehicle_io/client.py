@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 from .autopilot import Autopilot
@@ -279,23 +279,31 @@ class Vehicle:
 
         An autopilot refuses to arm (MAV_RESULT_FAILED or TEMPORARILY_REJECTED) while
         its pre-arm checks are pending, for some seconds after the GPS fix on a real
-        ArduCopter: a refusal is retried every `ARM_RETRY_S` until `timeout`, and only
-        then final, named with the autopilot's own last `PreArm:` text."""
-        deadline = time.monotonic() + timeout
+        ArduCopter: see `until_accepted`."""
+        self.until_accepted(lambda: self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1),
+                            time.monotonic() + timeout, lambda: f"armable within {timeout:g} s")
+        if wait:
+            self.wait_until(lambda t: t.armed, 10.0, "armed")
+
+    def until_accepted(self, send: Callable[[], None], deadline: float,
+                       what: Callable[[], str]) -> None:
+        """Run `send` (a command) until the autopilot accepts it. A refusal that means
+        "not yet" (FAILED, TEMPORARILY_REJECTED, DENIED: pre-arm checks pending, or an
+        estimator still settling after a reboot) is retried every `ARM_RETRY_S`, and is
+        final only at `deadline`, named with the autopilot's own last `PreArm:`/`Arm:`
+        text."""
         while True:
             try:
-                self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-                break
+                send()
+                return
             except CommandError as e:
                 if e.result not in ARM_RETRY_RESULTS:
                     raise
                 if time.monotonic() + ARM_RETRY_S > deadline:
                     why = self.telemetry.last_prearm or str(e)
-                    raise CommandError(f"system {self.target_system} not armable within "
-                                       f"{timeout:g} s: {why}", result=e.result) from None
+                    raise CommandError(f"system {self.target_system} not {what()}: {why}",
+                                       result=e.result) from None
                 self.wait_until(lambda _t: False, ARM_RETRY_S, "", quiet=True)
-        if wait:
-            self.wait_until(lambda t: t.armed, 10.0, "armed")
 
     def disarm(self) -> None:
         self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
@@ -323,14 +331,26 @@ class Vehicle:
         self.wait_ready()
         if ap.takeoff_alt_param:
             self.set_param(ap.takeoff_alt_param, alt)
-        if ap.takeoff_mode:
-            self.set_mode(ap.takeoff_mode)
-        if not self.telemetry.armed:
-            self.arm(timeout=arm_timeout)
-        if ap.takeoff_alt_param:
-            self.command(mavlink.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, NAN)
-        else:
-            self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt)
+        deadline = time.monotonic() + arm_timeout
+
+        def arm_and_take_off() -> None:
+            # Again on each try: a vehicle refusing take-off may have left the mode or
+            # disarmed itself meanwhile (ArduCopter disarms an idle vehicle).
+            if ap.takeoff_mode and self.telemetry.mode_role != ap.takeoff_mode:
+                self.set_mode(ap.takeoff_mode)
+            if not self.telemetry.armed:
+                self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+                self.wait_until(lambda t: t.armed, 10.0, "armed")
+            if ap.takeoff_alt_param:
+                self.command(mavlink.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, NAN)
+            else:
+                self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt)
+
+        def what() -> str:
+            stage = "able to take off" if self.telemetry.armed else "armable"
+            return f"{stage} within {arm_timeout:g} s"
+
+        self.until_accepted(arm_and_take_off, deadline, what)
         if wait:
             margin = max(0.5, 0.05 * alt)
             self.wait_until(
