@@ -63,7 +63,13 @@ def add_parser(sub) -> None:
                         "reading at each reached waypoint (default: the scenario's "
                         "vehicle.sensor_rate_hz, 2)")
     p.add_argument("--gps-delay", type=float, default=2.0,
-                   help="simulated seconds before a 3-D GPS fix (default 2)")
+                   help="simulated seconds from boot to a 3-D GPS fix (default 2)")
+    p.add_argument("--home-delay", type=float, default=1.0,
+                   help="simulated seconds from the fix to home being set (default 1; "
+                        "ArduCopter SITL: about 10)")
+    p.add_argument("--prearm-delay", type=float, default=3.0,
+                   help="simulated seconds from home to passing the pre-arm checks "
+                        "(default 3; ArduCopter SITL: about 21 in GUIDED)")
     p.add_argument("--step", type=float, default=0.02,
                    help="physics step in simulated seconds (default 0.02)")
     p.add_argument("--truth-log", default=None, metavar="FILE",
@@ -106,8 +112,10 @@ def build(args) -> tuple[list[SimVehicle], TruthLog | None]:
         value = getattr(args, name[2:].replace("-", "_"))
         if not lo <= value <= hi:
             raise GphtError(f"{name}: must be in [{lo}, {hi}], got {value}")
-    if args.latency < 0 or args.jitter < 0 or args.rate <= 0 or (args.sensor_rate or 0) < 0:
-        raise GphtError("--latency, --jitter, --rate and --sensor-rate must be positive")
+    if min(args.latency, args.jitter, args.sensor_rate or 0, args.gps_delay,
+           args.home_delay, args.prearm_delay) < 0 or args.rate <= 0:
+        raise GphtError("--latency, --jitter, --rate, --sensor-rate and the delays must "
+                        "be positive")
     s = _scenario(args)
     n = s.scenario["agents"]
     if not 1 <= n <= 250:
@@ -120,7 +128,8 @@ def build(args) -> tuple[list[SimVehicle], TruthLog | None]:
         personality=persona, position_hz=args.rate,
         sensor_hz=vt["sensor_rate_hz"] if args.sensor_rate is None else args.sensor_rate,
         sensor_name=vt["sensor_name"], sensor_noise=vt["sensor_noise"],
-        gps_delay_s=args.gps_delay, max_alt_m=w["max_altitude_m"],
+        gps_delay_s=args.gps_delay, home_delay_s=args.home_delay,
+        prearm_delay_s=args.prearm_delay, max_alt_m=w["max_altitude_m"],
         fence_margin_m=w["fence_margin_m"],
     )
     out = _parse_out(args.out) if args.out else None

@@ -1,11 +1,25 @@
 """The mission protocol, vehicle side, and what makes a mission item acceptable.
 
-`MissionServer` answers uploads (MISSION_COUNT, then MISSION_REQUEST[_INT] per item, then
-MISSION_ACK), downloads (MISSION_REQUEST_LIST), MISSION_CLEAR_ALL and MISSION_SET_CURRENT,
-re-requests the expected item on timeouts and on out-of-order items, and only replaces the
-vehicle's mission once a whole upload is accepted. `ItemChecker` turns a received item
-into a `MissionItem` with a local target, or names the MAV_MISSION_RESULT that rejects it
-(unsupported command or frame, outside the geofence, above the altitude limit).
+`MissionServer` answers uploads (MISSION_COUNT or MISSION_WRITE_PARTIAL_LIST, then
+MISSION_REQUEST[_INT] per item, then MISSION_ACK), downloads (MISSION_REQUEST_LIST),
+MISSION_CLEAR_ALL and MISSION_SET_CURRENT, and re-requests the expected item on its
+timeout, each autopilot its own way (measured on SITL, docs/sitl-behaviours.md):
+
+- ArduPilot (GCS_MAVLink's MissionItemProtocol): MISSION_COUNT truncates the stored
+  mission at once and each item is stored as it arrives, so an upload that fails half
+  way leaves a mixed mission; an item out of sequence draws MISSION_ACK
+  INVALID_SEQUENCE and the upload goes on; an item when no upload runs draws ERROR;
+  downloads are DENIED during an upload; CLEAR_ALL is refused while the mission runs;
+  an upload left silent for 8 s is CANCELLED. It requests with MISSION_REQUEST.
+- PX4 (mavlink_mission.cpp): the new mission replaces the old only once complete; an
+  item out of sequence is ignored; the last item again after the ACK is ACKed again;
+  an upload left silent for 5 s ends with a text and no ACK. It requests with
+  MISSION_REQUEST until the ground station shows it speaks MISSION_ITEM_INT (or refuses
+  the request with MISSION_ACK UNSUPPORTED, as MAVSDK does).
+
+`ItemChecker` turns a received item into a `MissionItem` with a local target, or names
+the MAV_MISSION_RESULT that rejects it (unsupported command or frame, outside the
+geofence, above the altitude limit).
 """
 
 from __future__ import annotations
@@ -31,7 +45,6 @@ MISSION = mavlink.MAV_MISSION_TYPE_MISSION
 RELATIVE_FRAMES = {mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
 AMSL_FRAMES = {mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT}
 MAX_ITEMS = 700  # ArduCopter's default storage on SITL is of this order
-MAX_RETRIES = 5
 MAX_SPEED_M_S = 50.0  # DO_CHANGE_SPEED items above this are refused
 MAX_ACCEPTANCE_M = 100.0  # a waypoint acceptance radius above this is refused
 
@@ -104,10 +117,13 @@ class _Upload:
     peer: tuple[int, int]
     count: int  # items to receive
     items: list[MissionItem]
-    last_tx: float
-    retries: int = 0
+    last_tx: float  # when the expected item was last requested
+    last_rx: float  # when the upload last made progress
     start: int = 0  # a partial write's first index (MISSION_WRITE_PARTIAL_LIST)
-    partial: bool = False
+
+    @property
+    def expected(self) -> int:
+        return self.start + len(self.items)
 
 
 class MissionServer:
@@ -120,18 +136,20 @@ class MissionServer:
         checker: ItemChecker,
         home_item: Callable[[], MissionItem],
         on_change: Callable[[], None],
-        text: Callable[[str], None],
+        text: Callable[..., None],
         on_reject: Callable[[], None] | None = None,
     ) -> None:
         self.mav = mav
         self.on_reject = on_reject  # counts every error MISSION_ACK we send
         self.vehicle = vehicle
         self.p = vehicle.personality
+        self.ardupilot = self.p is pm.ARDUPILOT
         self.checker = checker
         self.home_item = home_item
         self.on_change = on_change  # the current item or the mission changed
         self.text = text
         self.upload: _Upload | None = None
+        self.int_mode = False  # PX4: the ground station spoke MISSION_*_INT
         self._last_done: tuple[tuple[int, int], int] | None = None  # (peer, count)
 
     # ---- helpers ------------------------------------------------------------------
@@ -142,15 +160,20 @@ class MissionServer:
         self.mav.mission_ack_send(peer[0], peer[1], result, mission_type)
 
     def _request(self, up: _Upload, now: float) -> None:
-        seq = up.start + len(up.items)
-        if self.p.request_int:
-            self.mav.mission_request_int_send(up.peer[0], up.peer[1], seq, MISSION)
+        if self.p.request_int and self.int_mode:
+            self.mav.mission_request_int_send(up.peer[0], up.peer[1], up.expected, MISSION)
         else:
-            self.mav.mission_request_send(up.peer[0], up.peer[1], seq, MISSION)
+            self.mav.mission_request_send(up.peer[0], up.peer[1], up.expected, MISSION)
         up.last_tx = now
 
+    def _accepted(self, peer: tuple[int, int]) -> None:
+        self._ack(peer, mavlink.MAV_MISSION_ACCEPTED)
+        if self.ardupilot:
+            self.text("Flight plan received")
+        self.on_change()
+
     def download_items(self) -> list[MissionItem]:
-        if self.p is pm.ARDUPILOT:
+        if self.ardupilot:
             return [self.home_item(), *self.vehicle.mission[1:]]
         return list(self.vehicle.mission)
 
@@ -174,41 +197,57 @@ class MissionServer:
             self._on_partial(m, peer, now)
         elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
             self._on_item(m, peer, now)
-        elif kind == "MISSION_REQUEST_LIST":
-            self.mav.mission_count_send(peer[0], peer[1], len(self.download_items()), MISSION)
-        elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
-            self._on_request(m, peer, kind == "MISSION_REQUEST_INT")
+        elif kind in ("MISSION_REQUEST_LIST", "MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            if self.ardupilot and self.upload is not None and kind != "MISSION_REQUEST":
+                self._ack(peer, mavlink.MAV_MISSION_DENIED)  # no reading while writing
+            elif kind == "MISSION_REQUEST_LIST":
+                self.mav.mission_count_send(peer[0], peer[1], len(self.download_items()),
+                                            MISSION)  # fmt: skip
+            else:
+                self._on_request(m, peer, kind == "MISSION_REQUEST_INT")
         elif kind == "MISSION_CLEAR_ALL":
-            self.upload = None
-            self.vehicle.replace_mission([])
-            self._ack(peer, mavlink.MAV_MISSION_ACCEPTED)
-            self.on_change()
+            self._on_clear(peer)
         elif kind == "MISSION_SET_CURRENT":
             if self.vehicle.set_current(m.seq):
                 self.on_change()
             else:
                 self.text(f"Mission seq {m.seq} out of range")
         elif kind == "MISSION_ACK":
-            pass  # the end of a download: nothing to do
+            up = self.upload
+            if up is not None and up.peer == peer and m.type == mavlink.MAV_MISSION_UNSUPPORTED:
+                # PX4: the ground station refuses this request form; ask the other way
+                # (MAVSDK answers MISSION_REQUEST so, to get MISSION_REQUEST_INT).
+                self.int_mode = not self.int_mode
+                self._request(up, now)
+            # otherwise the end of a download: nothing to do
         else:
             return False
         return True
 
-    def _on_count(self, m, peer: tuple[int, int], now: float) -> None:
+    def _busy(self, peer: tuple[int, int]) -> bool:
+        """Another ground station is uploading: one uploader at a time."""
         if self.upload is not None and self.upload.peer != peer:
-            self._ack(peer, mavlink.MAV_MISSION_DENIED)  # one uploader at a time
+            self._ack(peer, mavlink.MAV_MISSION_DENIED)
+            return True
+        return False
+
+    def _on_count(self, m, peer: tuple[int, int], now: float) -> None:
+        if self._busy(peer):
             return
-        if m.count == 0:
-            self.upload = None
-            self.vehicle.replace_mission([])
-            self._ack(peer, mavlink.MAV_MISSION_ACCEPTED)
-            self.on_change()
-            return
+        self.upload = None  # the same uploader may start again
         if m.count > MAX_ITEMS:
-            self.upload = None
             self._ack(peer, mavlink.MAV_MISSION_NO_SPACE)
+            if self.ardupilot:
+                self.text(f"Only {MAX_ITEMS} items are supported", mavlink.MAV_SEVERITY_WARNING)
             return
-        self.upload = _Upload(peer, m.count, [], now)
+        if self.ardupilot:
+            self.vehicle.truncate(m.count)
+        if m.count == 0:
+            if not self.ardupilot:
+                self.vehicle.replace_mission([])
+            self._accepted(peer)
+            return
+        self.upload = _Upload(peer, m.count, [], now, now)
         self._request(self.upload, now)
 
     def _on_partial(self, m, peer: tuple[int, int], now: float) -> None:
@@ -222,51 +261,70 @@ class MissionServer:
             return
         count = len(self.download_items())
         if not 0 <= m.start_index <= m.end_index <= count:
-            self.text("Flight plan update rejected")
+            self.text("Flight plan update rejected", mavlink.MAV_SEVERITY_WARNING)
             self._ack(peer, mavlink.MAV_MISSION_ERROR)
             return
-        self.upload = _Upload(peer, m.end_index - m.start_index + 1, [], now,
-                              start=m.start_index, partial=True)
+        self.upload = _Upload(peer, m.end_index - m.start_index + 1, [], now, now,
+                              start=m.start_index)  # fmt: skip
         self._request(self.upload, now)
 
     def _on_item(self, m, peer: tuple[int, int], now: float) -> None:
         up = self.upload
-        if up is None or up.peer != peer:
-            if self._last_done == (peer, m.seq + 1):
-                self._ack(peer, mavlink.MAV_MISSION_ACCEPTED)  # our ACK was lost
+        if up is None:
+            if not self.ardupilot and self._last_done == (peer, m.seq + 1):
+                self._ack(peer, mavlink.MAV_MISSION_ACCEPTED)  # PX4: our ACK was lost
+                return
+            if not self.ardupilot:
+                self.text("IGN MISSION_ITEM: No transfer", mavlink.MAV_SEVERITY_CRITICAL)
+            self._ack(peer, mavlink.MAV_MISSION_ERROR)
             return
-        if m.seq != up.start + len(up.items):
-            self._request(up, now)  # not the one we asked for: ask again
+        if up.peer != peer:
+            if self.ardupilot:
+                self._ack(peer, mavlink.MAV_MISSION_DENIED)
+            return  # PX4 ignores items from anyone but its transfer partner
+        if m.seq != up.expected:
+            if self.ardupilot:  # the upload goes on; the vehicle re-requests on its timer
+                self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE)
             return
+        if m.get_type() == "MISSION_ITEM_INT":
+            self.int_mode = True
         item, result = self.checker.check(m, self.p)
-        if item is None:
-            self.upload = None  # the old mission stays
-            self._ack(peer, result)
+        if item is None or (self.ardupilot and not self.vehicle.write_item(item)):
+            self.upload = None  # PX4 keeps its old mission; ArduPilot keeps what it stored
+            self._ack(peer, result if item is None else mavlink.MAV_MISSION_ERROR)
             name = mavlink.enums["MAV_MISSION_RESULT"][result].name
             self.text(f"Mission item {m.seq} rejected: {name}")
             return
         up.items.append(item)
-        up.retries = 0
+        up.last_rx = now
         if len(up.items) < up.count:
             self._request(up, now)
             return
         self.upload = None
         self._last_done = (peer, up.start + up.count)
-        items = up.items
-        if up.partial:
-            old = self.download_items()
-            items = [*old[:up.start], *up.items, *old[up.start + up.count:]]
-        self.vehicle.replace_mission(items)
+        if not self.ardupilot:
+            self.vehicle.replace_mission(up.items)
+        self._accepted(peer)
+
+    def _on_clear(self, peer: tuple[int, int]) -> None:
+        if self.ardupilot and self._busy(peer):
+            return
+        self.upload = None
+        if not self.vehicle.clear_mission():
+            self._ack(peer, mavlink.MAV_MISSION_ERROR)  # ArduPilot: its mission is running
+            return
         self._ack(peer, mavlink.MAV_MISSION_ACCEPTED)
         self.on_change()
 
     def _on_request(self, m, peer: tuple[int, int], as_int: bool) -> None:
+        self.int_mode = as_int
         items = self.download_items()
         if not 0 <= m.seq < len(items):
             self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE)
             return
         it = items[m.seq]
-        current = 1 if m.seq == self.vehicle.current else 0
+        v = self.vehicle
+        current = 1 if m.seq == v.current and (v.loaded or not self.ardupilot) else 0
         if as_int:
             self.mav.mission_item_int_send(
                 peer[0], peer[1], it.seq, it.frame, it.command, current, it.autocontinue,
@@ -280,17 +338,18 @@ class MissionServer:
             )
 
     def tick(self, now: float) -> None:
-        """Re-request the expected item after the personality's timeout; give up after
-        MAX_RETRIES, keeping the old mission."""
+        """Re-request the expected item after the personality's retry time; give the
+        upload up after its timeout without progress."""
         up = self.upload
-        if up is None or now - up.last_tx < self.p.retry_s:
+        if up is None:
             return
-        if up.retries >= MAX_RETRIES:
+        if now - up.last_rx >= self.p.upload_timeout_s:
             self.upload = None
-            self._ack(up.peer, mavlink.MAV_MISSION_OPERATION_CANCELLED)
-            self.text("Mission upload timed out")
+            if self.ardupilot:
+                self._ack(up.peer, mavlink.MAV_MISSION_OPERATION_CANCELLED)
+                self.text("Mission upload timeout", mavlink.MAV_SEVERITY_WARNING)
+            else:
+                self.text("Operation timeout", mavlink.MAV_SEVERITY_CRITICAL)
             return
-        up.retries += 1
-        self._request(up, now)
-
-
+        if now - up.last_tx >= self.p.retry_s:
+            self._request(up, now)

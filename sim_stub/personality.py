@@ -2,8 +2,11 @@
 
 Each personality owns its autopilot id, its flight-mode encoding (HEARTBEAT custom_mode
 and DO_SET_MODE parameters), its mission numbering (ArduPilot's item 0 is home), the
-message it requests mission items with, and its parameter names. Everything else in
-the stub is shared and speaks in the canonical mode names used here.
+message it requests mission items with, its parameter names, and the facts measured on
+SITL that the rest of the stub acts on (docs/sitl-behaviours.md): whether it streams
+unasked, how it refuses to arm, its status texts, its reboot rule and its mission
+protocol. Everything else in the stub is shared and speaks in the canonical mode names
+used here.
 """
 
 from __future__ import annotations
@@ -21,6 +24,31 @@ MANUAL, ALTCTL, POSCTL, OFFBOARD = "MANUAL", "ALTCTL", "POSCTL", "OFFBOARD"
 # name -> (Params attribute, factor from parameter units to SI units)
 ParamMap = dict[str, tuple[str, float]]
 
+M = mavlink
+# ArduCopter's REQUEST_DATA_STREAM groups (its SRn_ streams) for the messages the stub
+# sends, from GCS_MAVLink_Parameters.cpp; EXTENDED_SYS_STATE and HOME_POSITION are in
+# none, only SET_MESSAGE_INTERVAL starts them.
+ARDUPILOT_DATA_STREAMS: dict[int, tuple[int, ...]] = {
+    M.MAV_DATA_STREAM_EXTENDED_STATUS: (
+        M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_MISSION_CURRENT,
+        M.MAVLINK_MSG_ID_GPS_RAW_INT,
+    ),
+    M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,),
+    M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
+    M.MAV_DATA_STREAM_EXTRA3: (M.MAVLINK_MSG_ID_SYSTEM_TIME, M.MAVLINK_MSG_ID_BATTERY_STATUS),
+}
+
+
+@dataclass(frozen=True)
+class Texts:
+    """STATUSTEXTs of events, as each autopilot words them (None: it says nothing)."""
+
+    armed: str
+    auto_disarmed: str  # armed on the ground without taking off for AUTO_DISARM_S
+    landed: str  # disarmed after touching down
+    mission_done: str | None
+    reached: str | None  # "{seq}" is the item reached
+
 
 @dataclass(frozen=True)
 class Personality:
@@ -31,7 +59,23 @@ class Personality:
     modes: dict[int, str]  # custom_mode -> canonical mode
     params: ParamMap
     retry_s: float  # wall seconds before the vehicle re-requests a mission item
+    upload_timeout_s: float  # wall seconds without an item before it gives an upload up
+    texts: Texts
     partial_writes: bool = False  # handles MISSION_WRITE_PARTIAL_LIST (ArduPilot)
+    # ArduCopter sends only HEARTBEAT (and events) until a link asks for a message with
+    # SET_MESSAGE_INTERVAL or REQUEST_DATA_STREAM; PX4 streams its telemetry unasked.
+    streams_unasked: bool = True
+    data_streams: dict[int, tuple[int, ...]] | None = None  # REQUEST_DATA_STREAM groups
+    arm_refused: int = M.MAV_RESULT_FAILED  # the COMMAND_ACK while pre-arm checks fail
+    # param6 that lets ArduPilot reboot while armed (GCS_Common.cpp); PX4 never does.
+    reboot_when_armed: int | None = None
+    # PX4 replaces its mission only once an upload is complete, and starts it at the
+    # item flagged current; ArduPilot truncates at MISSION_COUNT, writes each item as it
+    # arrives, and ignores the flag.
+    atomic_upload: bool = False
+    current_flag: bool = False
+    set_current_command: bool = True  # PX4 1.16 answers DO_SET_MISSION_CURRENT UNSUPPORTED
+    reached_repeats: int = 0  # PX4 repeats the last MISSION_ITEM_REACHED at 1 Hz, 10 times
 
     def custom_mode(self, mode: str) -> int:
         for number, name in self.modes.items():
@@ -69,7 +113,14 @@ ARDUPILOT = Personality(
         "RTL_ALT": ("rtl_alt", 0.01),
     },
     retry_s=1.0,
+    upload_timeout_s=8.0,
+    texts=Texts(armed="Arming motors", auto_disarmed="Disarming motors",
+                landed="Disarming motors", mission_done=None,
+                reached="Reached command #{seq}"),
     partial_writes=True,
+    streams_unasked=False,
+    data_streams=ARDUPILOT_DATA_STREAMS,
+    reboot_when_armed=20190226,
 )
 
 PX4 = Personality(
@@ -90,7 +141,17 @@ PX4 = Personality(
         "MIS_TAKEOFF_ALT": ("takeoff_alt", 1.0),
         "RTL_RETURN_ALT": ("rtl_alt", 1.0),
     },
-    retry_s=0.5,
+    retry_s=0.25,
+    upload_timeout_s=5.0,
+    texts=Texts(armed="Armed by external command",
+                auto_disarmed="Disarmed by auto preflight disarming",
+                landed="Disarmed by landing", mission_done="Mission finished, loitering",
+                reached=None),
+    arm_refused=M.MAV_RESULT_TEMPORARILY_REJECTED,
+    atomic_upload=True,
+    current_flag=True,
+    set_current_command=False,
+    reached_repeats=10,
 )
 
 PERSONALITIES = {p.name: p for p in (ARDUPILOT, PX4)}

@@ -1,10 +1,17 @@
 """One stub vehicle on the wire: binds the vehicle model to its MAVLink endpoint.
 
-Owns the telemetry streams (rates in simulated time, capped in wall time), the command
-handlers (COMMAND_LONG / COMMAND_INT, each answered with COMMAND_ACK), the parameter
-protocol over the personality's few parameters, the field sensor (NAMED_VALUE_FLOAT) and
-the reporting of the model's events (reading, then MISSION_ITEM_REACHED, then
-MISSION_CURRENT). The mission protocol itself lives in `mission_server`.
+Owns the command handlers (COMMAND_LONG / COMMAND_INT, each answered with COMMAND_ACK),
+the parameter protocol over the personality's few parameters, the field sensor
+(NAMED_VALUE_FLOAT at its own rate, like a Lua script or a companion computer, plus one
+reading at each reached item), the boot sequence (fix, home, pre-arm checks, see
+`prearm`), and the reporting of the model's events (reading, then MISSION_ITEM_REACHED,
+then MISSION_CURRENT). Which telemetry goes out unasked is `streams`' business, the
+mission protocol `mission_server`'s. What differs between autopilots follows what was
+measured on SITL (docs/sitl-behaviours.md): HOME_POSITION once when home is set (and on
+arming, ArduPilot) and on request; arming refused with the autopilot's own result and
+texts while the checks fail; disarmed again AUTO_DISARM_S after arming without a
+take-off; a reboot that ArduPilot refuses while armed unless forced, and PX4 always
+refuses while armed; a reboot forgets the requested streams.
 """
 
 from __future__ import annotations
@@ -18,8 +25,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim_stub import personality as pm
+from sim_stub import prearm
 from sim_stub.mavlink_endpoint import AUTOPILOT_COMPONENT, Endpoint, mavlink
 from sim_stub.mission_server import MAX_SPEED_M_S, ItemChecker, MissionServer
+from sim_stub.streams import Stream, Streams
 from sim_stub.truth_log import TruthLog
 from sim_stub.vehicle import ON_GROUND, MissionItem, Vehicle
 from vehicle_io.geodesy import GeoFrame
@@ -39,6 +48,8 @@ SENSORS = (
     | mavlink.MAV_SYS_STATUS_PREARM_CHECK
 )
 FORCE_ARM = 21196  # param2 magic of COMPONENT_ARM_DISARM, as both autopilots use
+AUTO_DISARM_S = 10.0  # both autopilots disarm when armed this long without taking off
+CRITICAL = mavlink.MAV_SEVERITY_CRITICAL
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 FAILED = mavlink.MAV_RESULT_FAILED
 DENIED = mavlink.MAV_RESULT_DENIED
@@ -49,7 +60,6 @@ PARAM_RANGES = {
     "speed": (0.1, 50.0), "accel": (0.1, 50.0), "climb": (0.1, 20.0),
     "acceptance": (0.05, 100.0), "takeoff_alt": (0.5, 1000.0), "rtl_alt": (0.0, 1000.0),
 }  # fmt: skip
-MIN_INTERVAL_S = 0.001  # SET_MESSAGE_INTERVAL: faster requests are capped (1 kHz)
 
 
 @dataclass
@@ -59,7 +69,9 @@ class StubConfig:
     sensor_hz: float = 2.0
     sensor_name: str = "FIELD"
     sensor_noise: float = 0.0
-    gps_delay_s: float = 2.0  # simulated seconds before a 3-D fix
+    gps_delay_s: float = 2.0  # simulated seconds from boot to a 3-D fix
+    home_delay_s: float = 1.0  # from the fix to home (ArduCopter SITL: about 10 s)
+    prearm_delay_s: float = 3.0  # from home to armable (ArduCopter SITL: about 21 s)
     max_alt_m: float = 120.0
     fence_margin_m: float = 20.0
 
@@ -67,18 +79,6 @@ class StubConfig:
 def _int(x: float, default: int = 0) -> int:
     """An integer parameter of a command; MAVSDK sends NaN for the unused ones."""
     return int(x) if math.isfinite(x) else default
-
-
-class Stream:
-    """A periodic message: due when both its simulated and its wall interval have passed."""
-
-    __slots__ = ("interval", "next_sim", "next_wall", "send")
-
-    def __init__(self, interval: float, send: Callable[[], None]) -> None:
-        self.interval = interval  # simulated seconds; <= 0 disables
-        self.next_sim = 0.0
-        self.next_wall = 0.0
-        self.send = send
 
 
 class SimVehicle:
@@ -109,7 +109,7 @@ class SimVehicle:
         self.boot_t = 0.0  # simulated time of the last (re)boot: time_boot_ms counts from it
         self.checker = ItemChecker(geo, cfg.fence_margin_m, cfg.max_alt_m)
         self.missions = MissionServer(
-            self.mav, vehicle, self.checker, self._home_item, self.send_mission_current,
+            self.mav, vehicle, self.checker, self._home_item, self._mission_changed,
             self.text, on_reject=self._count_mission_reject,
         )
         lat, lon, _ = geo.to_geodetic(*geo.from_enu(*vehicle.home), 0.0)
@@ -117,33 +117,63 @@ class SimVehicle:
         self._fix: tuple[int, int] = (0, 0)  # lat, lon degE7 at the last position update
         self._fix_t = -1.0
         self._next_truth = 0.0
+        self.ready = prearm.Readiness(cfg.gps_delay_s, cfg.home_delay_s, cfg.prearm_delay_s)
+        self.home_sent = False  # HOME_POSITION announced once home is set, each boot
+        self.next_prearm_text = prearm.PREARM_PERIOD_S  # boot time of ArduPilot's next
+        self.armed_t: float | None = None
+        self.text_id = 0  # STATUSTEXT.id of the last text sent in chunks
+        self.last_reached = -1
+        self.reached_left = 0  # PX4's repeats of the last MISSION_ITEM_REACHED
+        self.hb_state: tuple[bool, str] | None = None  # (armed, mode) last sent
         pos_dt = 1.0 / cfg.position_hz
-        self.streams: dict[int, Stream] = {
-            mavlink.MAVLINK_MSG_ID_HEARTBEAT: Stream(1.0, self.send_heartbeat),
-            mavlink.MAVLINK_MSG_ID_SYS_STATUS: Stream(1.0, self.send_sys_status),
-            mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: Stream(0.5, self.send_gps_raw),
-            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: Stream(pos_dt, self.send_position),
-            mavlink.MAVLINK_MSG_ID_ATTITUDE: Stream(pos_dt, self.send_attitude),
-            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: Stream(1.0, self.send_ext_state),
-            mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: Stream(1.0, self.send_battery),
-            mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: Stream(1.0, self.send_mission_current),
-            mavlink.MAVLINK_MSG_ID_HOME_POSITION: Stream(5.0, self.send_home),
-            mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: Stream(1.0, self.send_system_time),
-            mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: Stream(
-                1.0 / cfg.sensor_hz if cfg.sensor_hz > 0 else 0.0, self.send_reading
-            ),
+        M = mavlink
+        senders = {
+            M.MAVLINK_MSG_ID_HEARTBEAT: self.send_heartbeat,
+            M.MAVLINK_MSG_ID_SYS_STATUS: self.send_sys_status,
+            M.MAVLINK_MSG_ID_GPS_RAW_INT: self.send_gps_raw,
+            M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.send_position,
+            M.MAVLINK_MSG_ID_ATTITUDE: self.send_attitude,
+            M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self.send_ext_state,
+            M.MAVLINK_MSG_ID_BATTERY_STATUS: self.send_battery,
+            M.MAVLINK_MSG_ID_MISSION_CURRENT: self.stream_mission_current,
+            M.MAVLINK_MSG_ID_HOME_POSITION: self.send_home,
+            M.MAVLINK_MSG_ID_SYSTEM_TIME: self.send_system_time,
         }
-        self.defaults = {k: s.interval for k, s in self.streams.items()}
+        unasked = {  # PX4's rates, in simulated seconds (its onboard link is faster)
+            M.MAVLINK_MSG_ID_HEARTBEAT: 1.0, M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+            M.MAVLINK_MSG_ID_GPS_RAW_INT: 0.5, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: pos_dt,
+            M.MAVLINK_MSG_ID_ATTITUDE: pos_dt, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+            M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0, M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+            M.MAVLINK_MSG_ID_HOME_POSITION: 2.0, M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+        }  # fmt: skip
+        self.streams = Streams(self.p, senders, unasked)
+        # The sensor is not the autopilot's: its rate is its own, whatever a link asks.
+        # A sensor is not throttled in wall time: a 5 Hz sensor reads every 2 m at
+        # 10 m/s whatever the speedup, as a geotagging planner expects.
+        self.sensor = Stream(1.0 / cfg.sensor_hz if cfg.sensor_hz > 0 else 0.0,
+                             self.send_reading, wall_cap=False)  # fmt: skip
         self.on_demand: dict[int, Callable[[], None]] = {
-            **{k: s.send for k, s in self.streams.items()},
-            mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.send_version,
+            **senders,
+            M.MAVLINK_MSG_ID_MISSION_CURRENT: self.send_mission_current,
+            M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.send_version,
         }
 
     # ---- state helpers ------------------------------------------------------------
 
     @property
+    def since_boot(self) -> float:
+        return self.v.t - self.boot_t
+
+    @property
     def has_fix(self) -> bool:
-        return self.v.t >= self.cfg.gps_delay_s
+        return self.ready.has_fix(self.since_boot)
+
+    @property
+    def home_set(self) -> bool:
+        return self.ready.home_set(self.since_boot)
+
+    def prearm_failures(self) -> list[str]:
+        return prearm.failures(self.p, self.ready, self.since_boot, self.v.mode)
 
     def time_boot_ms(self) -> int:
         return int((self.v.t - self.boot_t) * 1000) & 0xFFFFFFFF
@@ -168,14 +198,27 @@ class SimVehicle:
         )
 
     def mission_total(self) -> int:
-        return len(self.missions.download_items()) if self.v.mission else 0
+        """MISSION_CURRENT.total: ArduPilot leaves home out; PX4 says 65535 for none."""
+        n = len(self.v.mission)
+        if self.p is pm.ARDUPILOT:
+            return max(n - 1, 0)
+        return n if n else 0xFFFF
 
     # ---- telemetry ----------------------------------------------------------------
 
     def text(self, msg: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
-        self.mav.statustext_send(severity, msg[:50].encode())
+        """STATUSTEXT; PX4 ends its texts with a tab. A text longer than the 50-byte
+        field goes in chunks sharing a nonzero id, as both autopilots send them."""
+        raw = (msg + "\t" if self.p is pm.PX4 else msg).encode()
+        if len(raw) <= 50:
+            self.mav.statustext_send(severity, raw)
+            return
+        self.text_id = self.text_id % 0xFFFF + 1
+        for seq, i in enumerate(range(0, len(raw), 50)):
+            self.mav.statustext_send(severity, raw[i:i + 50], self.text_id, seq)
 
     def send_heartbeat(self) -> None:
+        self.hb_state = (self.v.armed, self.v.mode)
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if self.v.armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
@@ -183,18 +226,28 @@ class SimVehicle:
             base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
         if self.v.mode == pm.AUTO:
             base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
-        status = mavlink.MAV_STATE_ACTIVE if self.v.armed else mavlink.MAV_STATE_STANDBY
+        if self.v.armed:
+            status = mavlink.MAV_STATE_ACTIVE
+        elif self.p is pm.PX4 and self.prearm_failures():
+            status = mavlink.MAV_STATE_UNINIT  # PX4, until its health checks pass
+        else:
+            status = mavlink.MAV_STATE_STANDBY
         self.mav.heartbeat_send(
             mavlink.MAV_TYPE_QUADROTOR, self.p.autopilot, base,
             self.p.custom_mode(self.v.mode), status, 3,
         )
 
     def send_sys_status(self) -> None:
+        """The PREARM_CHECK health bit is the pre-arm result for the current mode (it
+        stays set once armed); PX4 sets it in health only, not in present/enabled."""
         health = SENSORS if self.has_fix else SENSORS & ~mavlink.MAV_SYS_STATUS_SENSOR_GPS
-        if not self.has_fix or self.v.armed:
+        if not self.v.armed and self.prearm_failures():
             health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        present = SENSORS
+        if self.p is pm.PX4:
+            present &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
         self.mav.sys_status_send(
-            SENSORS, SENSORS, health, 100, int(self._voltage() * 1000), 500,
+            present, present, health, 100, int(self._voltage() * 1000), 500,
             self._remaining(), 0, 0, 0, 0, 0, 0,
         )
 
@@ -241,10 +294,29 @@ class SimVehicle:
         )
 
     def send_mission_current(self) -> None:
-        seq = self.v.current if self.v.mission else 0
-        self.mav.mission_current_send(seq, self.mission_total(), self.v.mission_state(), 0)
+        """ArduPilot: item 0 until one is loaded, its own mission_state, mission_mode 1
+        in AUTO. PX4 1.16 leaves mission_state and mission_mode 0."""
+        v = self.v
+        if self.p is pm.ARDUPILOT:
+            seq = v.current if v.mission and v.loaded else 0
+            state, mode = v.mission_state(), int(v.mode == pm.AUTO)
+        else:
+            seq, state, mode = (v.current if v.mission else 0), 0, 0
+        self.mav.mission_current_send(seq, self.mission_total(), state, mode)
+
+    def _mission_changed(self) -> None:
+        self.reached_left = 0  # PX4 forgets the last reached item with a new mission
+        self.send_mission_current()
+
+    def stream_mission_current(self) -> None:
+        self.send_mission_current()
+        if self.reached_left > 0:  # PX4 repeats the last reached item with it, 10 times
+            self.reached_left -= 1
+            self.mav.mission_item_reached_send(self.last_reached)
 
     def send_home(self) -> None:
+        if not self.home_set:
+            return  # nothing to tell yet, even when asked
         self.mav.home_position_send(
             round(self.home_lat * 1e7), round(self.home_lon * 1e7), int(self.geo.alt0 * 1000),
             self.v.home[0], self.v.home[1], 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
@@ -272,29 +344,32 @@ class SimVehicle:
         )
 
     def telemetry(self, wall: float) -> None:
-        t = self.v.t
-        for s in self.streams.values():
-            if s.interval > 0 and t >= s.next_sim and wall >= s.next_wall:
-                # Keep the simulated schedule without drift; the wall cap allows a little
-                # jitter but never more than about the nominal rate in wall time.
-                s.next_sim = max(s.next_sim + s.interval, t)
-                # The sensor is not throttled to its rate in wall time: a 5 Hz sensor
-                # reads every 2 m at 10 m/s, whatever the speedup (up to 1 kHz of wall).
-                sensor = s.send == self.send_reading
-                s.next_wall = wall + (MIN_INTERVAL_S if sensor else 0.9 * s.interval)
-                s.send()
+        if self.hb_state is not None and self.hb_state != (self.v.armed, self.v.mode):
+            # At once, not at the next beat: with streams capped in wall time a beat can
+            # be many simulated seconds away, where SITL would have sent several.
+            self.send_heartbeat()
+        for send in self.streams.due(self.v.t, wall):
+            send()
+        if self.sensor.due(self.v.t, wall):
+            self.send_reading()
 
     # ---- simulation ---------------------------------------------------------------
 
     def step(self, dt: float) -> None:
+        self._boot_events()
         for ev in self.v.step(dt):
             if ev.kind == "reached":
                 # Position and reading first, so a planner has both, taken at this very
                 # moment, when it handles the event (streamed positions can be far older
-                # in simulated time at a high speedup).
-                self.send_position()
+                # in simulated time at a high speedup); the position only if positions
+                # were asked for.
+                if self.streams.on(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT):
+                    self.send_position()
                 self.send_reading()
                 self.mav.mission_item_reached_send(ev.seq)
+                self.last_reached, self.reached_left = ev.seq, self.p.reached_repeats
+                if self.p.texts.reached:
+                    self.text(self.p.texts.reached.format(seq=ev.seq))
                 self.send_mission_current()
                 if self.truth:
                     x, y = self.domain_xy()
@@ -310,6 +385,24 @@ class SimVehicle:
             self._next_truth = self.v.t + self.truth.interval
             x, y = self.domain_xy()
             self.truth.position(self.sysid, self.v.t, x, y, self.v.pos[2])
+
+    def _boot_events(self) -> None:
+        """Home announced once it is set; ArduPilot's PreArm texts every 30 s of boot
+        time while its checks fail; the disarm of a vehicle armed but never flown."""
+        if not self.home_sent and self.home_set:
+            self.home_sent = True
+            self.send_home()
+        v = self.v
+        if not v.armed and self.p is pm.ARDUPILOT and self.since_boot >= self.next_prearm_text:
+            self.next_prearm_text += prearm.PREARM_PERIOD_S
+            for f in self.prearm_failures():
+                self.text(f"PreArm: {f}", CRITICAL)
+        if v.armed and v.landed_state != ON_GROUND:
+            self.armed_t = None  # flying: no auto-disarm until it lands (and disarms)
+        elif v.armed and self.armed_t is not None and v.t - self.armed_t >= AUTO_DISARM_S:
+            v.armed = False
+            self.armed_t = None
+            self.text(self.p.texts.auto_disarmed)
 
     # ---- incoming -----------------------------------------------------------------
 
@@ -338,6 +431,8 @@ class SimVehicle:
             mode = self.p.modes.get(m.custom_mode)
             if mode:
                 self._set_mode(mode)
+        elif kind == "REQUEST_DATA_STREAM":
+            self.streams.request_data_stream(m.req_stream_id, m.req_message_rate, m.start_stop)
 
     def _count_mission_reject(self) -> None:
         self.ep.counters.rejected_mission += 1
@@ -351,11 +446,12 @@ class SimVehicle:
 
     def _command(self, m) -> None:
         cmd = m.command
-        p = [m.param1, m.param2, m.param3, m.param4]
         if m.get_type() == "COMMAND_INT":
+            p = [m.param1, m.param2, m.param3, m.param4, float(m.x), float(m.y), m.z]
             lat, lon, z, frame = m.x / 1e7, m.y / 1e7, m.z, m.frame
             has_pos = m.x != 0 or m.y != 0
         else:
+            p = [m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7]
             lat, lon, z, frame = m.param5, m.param6, m.param7, mavlink.MAV_FRAME_GLOBAL
             has_pos = math.isfinite(lat) and math.isfinite(lon) and (lat != 0 or lon != 0)
         handler = {
@@ -390,13 +486,25 @@ class SimVehicle:
 
     def _cmd_reboot(self, p, _pos):
         """param1 = 1: restart the autopilot. Its boot clock starts again from zero,
-        which is how a ground station tells a reboot from a glitch."""
+        which is how a ground station tells a reboot from a glitch; it forgets which
+        streams were asked for and looks for its fix and home again. While armed,
+        ArduPilot reboots only with param6 = 20190226 (FAILED otherwise), PX4 never."""
+        if self.v.armed:
+            if self.p.reboot_when_armed is None:
+                return DENIED
+            if _int(p[5]) != self.p.reboot_when_armed:
+                return FAILED
         if _int(p[0]) != 1:
             return UNSUPPORTED
 
         def restart() -> None:
             self.boot_t = self.v.t
             self.v.reboot()
+            self.streams.reset()
+            self.home_sent = False
+            self.next_prearm_text = prearm.PREARM_PERIOD_S
+            self.armed_t = None
+            self.reached_left = 0
             self.text("Rebooting")
 
         return ACCEPTED, restart
@@ -404,15 +512,23 @@ class SimVehicle:
     def _cmd_arm(self, p, _pos) -> int:
         force = _int(p[1]) == FORCE_ARM
         if p[0] >= 0.5:
-            if not self.has_fix and not force:
-                self.text("PreArm: GPS: no 3D fix", mavlink.MAV_SEVERITY_CRITICAL)
-                return FAILED
+            if self.v.armed:
+                return ACCEPTED
+            failed = [] if force else self.prearm_failures()
+            if failed:
+                for t in prearm.arm_texts(self.p, failed):
+                    self.text(t, CRITICAL)
+                return self.p.arm_refused
             self.v.arm()
-            self.text("Arming motors")
+            self.armed_t = self.v.t
+            self.text(self.p.texts.armed)
+            if self.p is pm.ARDUPILOT:
+                return ACCEPTED, self.send_home  # home is set again where it arms
             return ACCEPTED
         if self.v.landed_state != ON_GROUND and not force:
             return FAILED
         self.v.armed = False
+        self.armed_t = None
         return ACCEPTED
 
     def _set_mode(self, mode: str) -> int:
@@ -451,8 +567,13 @@ class SimVehicle:
         return ACCEPTED if self.v.start_mission() else FAILED
 
     def _cmd_set_current(self, p, _pos):
-        if not self.v.set_current(_int(p[0], -1)):
-            return FAILED
+        """ArduPilot: DENIED out of range; param2 = 1 also restarts a stopped or
+        completed mission. PX4 1.16 does not handle the command (MISSION_SET_CURRENT
+        only)."""
+        if not self.p.set_current_command:
+            return UNSUPPORTED
+        if not self.v.set_current(_int(p[0], -1), reset=_int(p[1]) == 1):
+            return DENIED
         return ACCEPTED, self.send_mission_current
 
     def _cmd_reposition(self, p, pos) -> int:
@@ -480,27 +601,29 @@ class SimVehicle:
         return ACCEPTED if self.v.reposition(e, n, up) else FAILED
 
     def _cmd_request_message(self, p, _pos):
+        """The message follows the ACK (HOME_POSITION only once home is set: ArduPilot
+        accepts the request before, and sends nothing)."""
         send = self.on_demand.get(_int(p[0], -1))
-        return (ACCEPTED, send) if send else UNSUPPORTED
+        if send is None:
+            return FAILED if self.p is pm.ARDUPILOT else UNSUPPORTED
+        return ACCEPTED, send
 
     def _cmd_capabilities(self, p, _pos):
         return ACCEPTED, self.send_version
 
     def _cmd_home(self, p, _pos):
+        if not self.home_set:
+            return FAILED  # ArduPilot's answer to GET_HOME_POSITION before home
         return ACCEPTED, self.send_home
 
     def _cmd_interval(self, p, _pos) -> int:
-        stream = self.streams.get(_int(p[0], -1))
-        if stream is None:
+        msg_id = _int(p[0], -1)
+        if not self.streams.knows(msg_id):
+            if self.p is pm.ARDUPILOT:
+                self.text(f"No ap_message for mavlink id ({msg_id})")
+                return DENIED
             return UNSUPPORTED
-        us = p[1] if math.isfinite(p[1]) else 0.0
-        if us < 0:
-            stream.interval = 0.0
-        elif us == 0:
-            stream.interval = self.defaults[_int(p[0])]
-        else:
-            stream.interval = max(us / 1e6, MIN_INTERVAL_S)
-        stream.next_sim = stream.next_wall = 0.0
+        self.streams.set_interval(msg_id, p[1])
         return ACCEPTED
 
     def _cmd_speed(self, p, _pos) -> int:

@@ -4,6 +4,14 @@ Pure and deterministic: no sockets, no clocks, no MAVLink encoding. The vehicle 
 in a local East-North-Up frame in metres whose origin is the scenario origin on the
 ground; `step(dt)` advances simulated time by one fixed physics step and returns the
 events (items reached, landings, status texts) for the MAVLink side to report.
+
+Missions follow each autopilot (docs/sitl-behaviours.md). The item being flown is a
+loaded copy (`nav`), as in ArduPilot's AP_Mission. ArduPilot's mission is written item
+by item as an upload arrives (`truncate`, `write_item`); in AUTO its change detector
+restarts the current item when it or the two after it change. Its mission state is
+stopped, running or complete: a completed mission stays complete through new uploads,
+and a new current item waits, stopped, for MISSION_START. PX4 replaces a mission whole
+(`replace_mission`), starting at the item flagged current.
 """
 
 from __future__ import annotations
@@ -67,6 +75,18 @@ class MissionItem:
     target: tuple[float | None, float | None, float | None] = (None, None, None)
 
 
+def _content(it: MissionItem) -> tuple:
+    """What an item asks for, without its place in an upload (seq, current flag); NaN
+    parameters compare equal."""
+    values = (it.param1, it.param2, it.param3, it.param4, it.z)
+    return (it.frame, it.command, it.autocontinue, it.x, it.y,
+            *(None if math.isnan(v) else v for v in values))  # fmt: skip
+
+
+def _contents(items: list[MissionItem]) -> list[tuple]:
+    return [_content(it) for it in items]
+
+
 @dataclass
 class Event:
     kind: str  # "reached", "landed", "text", "mission_done"
@@ -89,18 +109,26 @@ class Vehicle:
         self.vel = [0.0, 0.0, 0.0]
         self.yaw = 0.0
         self.armed = False
-        self.mode = pm.LOITER if self.personality is pm.PX4 else pm.STABILIZE
+        self.mode = self.initial_mode
         self.landed_state = ON_GROUND
         self.mission: list[MissionItem] = []
         self.current = self.personality.first_seq
         self.mission_started = False
         self.mission_done = False
+        self.stopped = False  # ArduPilot: a new current item waits for MISSION_START
+        self.nav: MissionItem | None = None  # the item being flown, as loaded
+        self._upcoming: tuple = ()  # the items from nav on, when it was loaded
+        self._written = False  # ArduPilot: items were stored since the last check
         self.speed_override: float | None = None
         self.hold: tuple[float, float, float] | None = None  # GUIDED / LOITER target
         self._hold_until: float | None = None  # loiter time of the current item
         self._item_reached = False
         self._rtl_phase = ""
         self.air_time = 0.0
+
+    @property
+    def initial_mode(self) -> str:
+        return pm.LOITER if self.personality is pm.PX4 else pm.STABILIZE
 
     # ---- commands -------------------------------------------------------------------
 
@@ -147,55 +175,109 @@ class Vehicle:
         return True
 
     def start_mission(self) -> bool:
+        """MISSION_START, or AUTO while armed: start or resume (a completed mission
+        starts again from its first item)."""
         if not self.mission or not self.armed:
             return False
         if self.current < self.personality.first_seq or self.mission_done:
             self.current = self.personality.first_seq
             self.mission_done = False
+        self.stopped = False
         self.mode = pm.AUTO
         self._enter_item()
         return True
 
-    def set_current(self, seq: int) -> bool:
+    def set_current(self, seq: int, reset: bool = False) -> bool:
+        """Make item `seq` current (0 means the first). ArduPilot flies to it at once
+        only while its mission runs, or with `reset` (DO_SET_MISSION_CURRENT param2 =
+        1); otherwise the mission stops there until it is started."""
         if not 0 <= seq < max(len(self.mission), 1):
             return False
         self.current = max(seq, self.personality.first_seq)
+        running = self.mode == pm.AUTO and not self.mission_done and not self.stopped
         self.mission_done = False
+        if self.personality is pm.ARDUPILOT and not running and not reset:
+            self.stopped = True
+        elif reset:
+            self.stopped = False
         if self.mode == pm.AUTO:
             self._enter_item()
         return True
 
     def reboot(self) -> None:
-        """An autopilot restart in the air: the mission in memory is gone and the
-        vehicle holds where it is (the simulator keeps it flying, so a planner can be
-        tested on taking it up again)."""
-        self.mission = []
+        """An autopilot restart in the air: both autopilots keep their mission in
+        storage, but forget where they were in it; the vehicle holds where it is (the
+        simulator keeps it flying, so a planner can be tested on taking it up again)."""
         self.current = self.personality.first_seq
-        self.mission_started = self.mission_done = False
-        self.set_mode(pm.LOITER)
+        self.mission_started = self.mission_done = self.stopped = False
+        self.nav = None
+        if self.landed_state == ON_GROUND:
+            self.armed = False  # a restart disarms; only the air spares the simulation
+            self.set_mode(self.initial_mode)
+        else:
+            self.set_mode(pm.LOITER)
 
     def replace_mission(self, items: list[MissionItem]) -> None:
-        """A new mission; in AUTO the vehicle keeps flying. ArduPilot keeps the current
-        index (clamped to the new list), PX4 restarts the new mission from its start."""
-        self.mission = items
-        first = self.personality.first_seq
-        if self.personality is pm.ARDUPILOT and self.current < len(items):
-            self.current = max(self.current, first)
+        """PX4: a whole new mission, once its upload is complete. An unchanged mission
+        changes nothing; otherwise it starts at the item flagged current, or else at
+        the old current index (clamped); in AUTO the vehicle flies on to it."""
+        if _contents(items) == _contents(self.mission):
+            return
+        flagged = [it.seq for it in items if it.current]
+        if flagged and self.personality.current_flag:
+            self.current = flagged[-1]
         else:
-            self.current = first
+            self.current = min(max(self.current, self.personality.first_seq),
+                               max(len(items) - 1, 0))  # fmt: skip
+        self.mission = items
         self.mission_done = False
         if self.mode == pm.AUTO:
             self._enter_item()
 
+    def truncate(self, count: int) -> None:
+        """ArduPilot's MISSION_COUNT: the stored mission is cut to `count` items at once."""
+        del self.mission[count:]
+        self._written = True
+
+    def write_item(self, item: MissionItem) -> bool:
+        """ArduPilot: store one uploaded item in place, or after the last one."""
+        if item.seq < len(self.mission):
+            self.mission[item.seq] = item
+        elif item.seq == len(self.mission):
+            self.mission.append(item)
+        else:
+            return False
+        self._written = True
+        return True
+
+    def clear_mission(self) -> bool:
+        """MISSION_CLEAR_ALL; ArduPilot refuses while armed and flying its mission."""
+        if self.personality is pm.ARDUPILOT and self.armed and self.running:
+            return False
+        self.mission = []
+        self.current = self.personality.first_seq
+        self.mission_done = self.stopped = False
+        return True
+
+    @property
+    def running(self) -> bool:
+        return (self.mode == pm.AUTO and self.mission_started and not self.mission_done
+                and not self.stopped)  # fmt: skip
+
+    @property
+    def loaded(self) -> bool:
+        """ArduPilot reports item 0 as current until one is loaded."""
+        return self.nav is not None or self.stopped or self.mission_done
+
     def mission_state(self) -> int:
+        """MISSION_CURRENT.mission_state as ArduPilot reports it (it never says PAUSED:
+        a mission left in another mode is stopped)."""
         if len(self.mission) <= self.personality.first_seq:
             return mavlink.MISSION_STATE_NO_MISSION
         if self.mission_done:
             return mavlink.MISSION_STATE_COMPLETE
-        if self.mode == pm.AUTO and self.mission_started:
+        if self.running:
             return mavlink.MISSION_STATE_ACTIVE
-        if self.mission_started:
-            return mavlink.MISSION_STATE_PAUSED
         return mavlink.MISSION_STATE_NOT_STARTED
 
     # ---- simulation -----------------------------------------------------------------
@@ -281,9 +363,9 @@ class Vehicle:
             self.landed_state = ON_GROUND
             self.armed = False  # both autopilots disarm on landing
             events.append(Event("landed"))
-            events.append(Event("text", text="Landed and disarmed"))
-            if self.mode == pm.AUTO and 0 <= self.current < len(self.mission):
-                item = self.mission[self.current]
+            events.append(Event("text", text=self.personality.texts.landed))
+            item = self.nav
+            if self.mode == pm.AUTO and item is not None and not self.mission_done:
                 if item.command in (NAV_LAND, NAV_RTL):
                     self._advance(events, item)
 
@@ -294,6 +376,29 @@ class Vehicle:
         self._item_reached = False
         self._rtl_phase = "climb"
         self.hold = (self.pos[0], self.pos[1], self.pos[2])
+        ok = 0 <= self.current < len(self.mission)
+        self.nav = self.mission[self.current] if ok else None
+        self._upcoming = self._next_items()
+
+    def _next_items(self) -> tuple:
+        return tuple(_content(it) for it in self.mission[self.current:self.current + 3])
+
+    def _watch_mission(self, events: list[Event]) -> None:
+        """ArduCopter's mission change detector (AP_Mission_ChangeDetector): when the
+        current item or the two after it changed, restart the current item from the
+        new mission, or say it cannot (the mission no longer reaches it)."""
+        upcoming = self._next_items()
+        if upcoming == self._upcoming:
+            return
+        self._upcoming = upcoming
+        critical = mavlink.MAV_SEVERITY_CRITICAL
+        if self.current < len(self.mission):
+            self._enter_item()
+            events.append(Event("text", text="Auto mission changed, restarted command",
+                                severity=critical))  # fmt: skip
+        else:
+            events.append(Event("text", severity=critical,
+                                text="Auto mission changed but failed to restart command"))
 
     def _resolve(self, item: MissionItem) -> tuple[float, float, float]:
         e, n, u = item.target
@@ -304,11 +409,13 @@ class Vehicle:
         )
 
     def _auto(self, events: list[Event]) -> tuple[tuple[float, float, float] | None, bool]:
-        first = self.personality.first_seq
-        if self.mission_done or self.current >= len(self.mission) or self.current < first:
+        if self._written and self.running:
+            self._written = False
+            self._watch_mission(events)
+        item = self.nav
+        if self.mission_done or self.stopped or item is None:
             return self.hold, False
         self.mission_started = True
-        item = self.mission[self.current]
         if item.command == DO_CHANGE_SPEED:
             if item.param2 > 0:
                 self.speed_override = item.param2
@@ -358,7 +465,8 @@ class Vehicle:
             self.mission_done = True
             self.hold = (self.pos[0], self.pos[1], self.pos[2])
             events.append(Event("mission_done", seq=item.seq))
-            events.append(Event("text", text="Mission complete"))
+            if self.personality.texts.mission_done:
+                events.append(Event("text", text=self.personality.texts.mission_done))
             if self.personality is pm.PX4:
                 self.mode = pm.LOITER
             return self.hold

@@ -222,8 +222,9 @@ def test_vehicle_reboot_mid_mission(tmp_path):
 
     def reboot(proxy: Proxy) -> None:
         mav = mavlink.MAVLink(None, srcSystem=250, srcComponent=191)
+        # Armed, ArduPilot reboots only when forced: param6 = 20190226 (GCS_Common.cpp).
         msg = mav.command_long_encode(1, 1, mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0,
-                                      1, 0, 0, 0, 0, 0, 0)
+                                      1, 0, 0, 0, 0, 20190226, 0)
         proxy.inject(msg.pack(mav))
 
     out = fly_through_proxy(tmp_path, 5, reboot)

@@ -33,6 +33,7 @@ from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.plugins.mission_raw import MissionItem
+from test_stub_clients import ask_for_streams
 
 from planner import metrics
 from planner.agent import AgentConfig, AgentState, new_agent, step
@@ -237,6 +238,8 @@ def test_mavsdk_and_own_client_agree(scenario: Scenario, tmp_path: Path, persona
 
     stub = StubProcess("--config", str(scenario.path), "--speedup", str(SPEEDUP),
                        "--personality", personality)  # fmt: skip
+    if personality == "ardupilot":
+        ask_for_streams(stub.port)  # as MAVProxy does for MAVSDK on SITL
     try:
         t0 = time.monotonic()
         flight = asyncio.run(asyncio.wait_for(fly_mavsdk(scenario, stub.port, personality),

@@ -98,6 +98,24 @@ def gcs(port: int):
     raise AssertionError("no HEARTBEAT from the stub")
 
 
+def ask(c, *msg_ids: int, hz: float = 4.0) -> None:
+    """SET_MESSAGE_INTERVAL for each message, as a ground station must on ArduPilot."""
+    for msg_id in msg_ids:
+        c.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                msg_id, 1e6 / hz, 0, 0, 0, 0, 0)
+        expect(c, "COMMAND_ACK", cond=lambda m: m.command == 511)
+
+
+def ask_for_streams(port: int) -> None:
+    """A stock ArduCopter streams nothing until asked, and MAVSDK does not ask for what
+    its health and progress need; with SITL, the MAVProxy that sim_vehicle.py starts
+    asks (REQUEST_DATA_STREAM at 4 Hz). Do the same, then leave the link to MAVSDK."""
+    c = gcs(port)
+    c.mav.request_data_stream_send(1, 1, mavutil.mavlink.MAV_DATA_STREAM_ALL, 4, 1)
+    ask(c, mavutil.mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
+    c.close()
+
+
 def expect(c, kind, timeout: float = 10.0, cond=lambda m: True):
     while True:
         m = c.recv_match(type=kind, blocking=True, timeout=timeout)

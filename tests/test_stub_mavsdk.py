@@ -13,6 +13,7 @@ from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.plugins.mission_raw import MissionItem
+from test_stub_clients import ask_for_streams
 
 from sim_stub.testing import StubProcess
 
@@ -23,9 +24,12 @@ ALT = 15.0
 def stub(request):
     s = StubProcess("--speedup", "10", "--personality", request.param)
     s.personality = request.param
+    if request.param == "ardupilot":
+        ask_for_streams(s.port)
     yield s
     status, out = s.stop()
     assert status == 0, out
+
 
 
 async def connect(port: int):

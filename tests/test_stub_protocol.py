@@ -7,7 +7,7 @@ import struct
 import time
 
 import pytest
-from test_stub_clients import expect, gcs, upload
+from test_stub_clients import ask, expect, gcs, upload
 
 from sim_stub.testing import StubProcess
 
@@ -74,26 +74,34 @@ def test_error_ack_keeps_old_mission_and_geofence(px4):
 
 
 @pytest.mark.timeout(60)
-def test_out_of_order_items_are_rerequested(px4):
+def test_px4_ignores_items_out_of_order_and_rerequests(px4):
     lat, lon, _ = px4.home()
     c = gcs(px4.port)
     items = [Item(0, 16, lat, lon, 10, current=1), Item(1, 16, lat + 1e-4, lon, 10)]
     c.mav.mission_count_send(1, 1, 2, 0)
-    assert expect(c, "MISSION_REQUEST_INT").seq == 0
-    it = items[1]  # the wrong one
+    # PX4 asks with MISSION_REQUEST until it hears MISSION_ITEM_INT.
+    assert expect(c, "MISSION_REQUEST").seq == 0
+    it = items[1]  # the wrong one: ignored, no ACK; the request comes again on its timer
     c.mav.mission_item_int_send(1, 1, 1, it.frame, it.command, 0, 1, 0, 0, 0, 0,
                                 round(it.x * 1e7), round(it.y * 1e7), it.z, 0)
-    assert expect(c, "MISSION_REQUEST_INT").seq == 0
+    m = expect(c, ["MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK"])
+    assert m.get_type() != "MISSION_ACK" and m.seq == 0
     for it in items:
         c.mav.mission_item_int_send(1, 1, it.seq, it.frame, it.command, it.current, 1,
                                     0, 0, 0, 0, round(it.x * 1e7), round(it.y * 1e7), it.z, 0)
         m = expect(c, ["MISSION_REQUEST_INT", "MISSION_ACK"])
     assert m.get_type() == "MISSION_ACK" and m.type == M.MAV_MISSION_ACCEPTED
-    # Silence: the vehicle re-requests on its own timeout.
+    # The last item again after the ACK: PX4 assumes its ACK was lost and repeats it.
+    c.mav.mission_item_int_send(1, 1, 1, it.frame, it.command, 0, 1, 0, 0, 0, 0,
+                                round(it.x * 1e7), round(it.y * 1e7), it.z, 0)
+    assert expect(c, "MISSION_ACK").type == M.MAV_MISSION_ACCEPTED
+    # Silence: re-requests on its own timer, then gives up with a text and no ACK.
     c.mav.mission_count_send(1, 1, 2, 0)
     first = expect(c, "MISSION_REQUEST_INT")
     again = expect(c, "MISSION_REQUEST_INT")
     assert first.seq == again.seq == 0
+    text = expect(c, "STATUSTEXT", cond=lambda m: "timeout" in m.text)
+    assert text.text == "Operation timeout\t"
 
 
 @pytest.mark.timeout(60)
@@ -128,6 +136,9 @@ def test_arm_refused_before_gps_fix():
     s = start("--gps-delay", "1e9")
     try:
         c = gcs(s.port)
+        ask(c, M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_GPS_RAW_INT)
+        c.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 4, 0, 0, 0, 0, 0)  # GUIDED
+        assert expect(c, "COMMAND_ACK").result == M.MAV_RESULT_ACCEPTED
         st = expect(c, "SYS_STATUS")
         assert not st.onboard_control_sensors_health & M.MAV_SYS_STATUS_SENSOR_GPS
         assert not st.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK
@@ -138,7 +149,7 @@ def test_arm_refused_before_gps_fix():
             m = expect(c, ["COMMAND_ACK", "STATUSTEXT"])
             seen[m.get_type()] = m
         assert seen["COMMAND_ACK"].result == M.MAV_RESULT_FAILED
-        assert "GPS" in seen["STATUSTEXT"].text
+        assert seen["STATUSTEXT"].text == "Arm: GPS 1: Bad fix"  # ArduCopter's words
         assert not expect(c, "HEARTBEAT").base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
     finally:
         status, _ = s.stop()
@@ -283,6 +294,7 @@ def test_reading_before_reached_and_truth_log(tmp_path):
     try:
         lat, lon, _ = s.home()
         c = gcs(s.port)
+        ask(c, M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_MISSION_CURRENT)
         expect(c, "GPS_RAW_INT", cond=lambda m: m.fix_type >= 3)
         items = [Item(0, 16, lat, lon, 584, frame=0, current=1), Item(1, 22, 0, 0, 10),
                  Item(2, 16, lat + 2e-4, lon, 10), Item(3, 16, lat + 2e-4, lon + 2e-4, 10)]
@@ -300,7 +312,7 @@ def test_reading_before_reached_and_truth_log(tmp_path):
         assert [order[i][1] for i in reached] == [1, 2, 3]
         assert all(order[i - 1] == ("FIELD", "FIELD") for i in reached)
         cur = expect(c, "MISSION_CURRENT", cond=lambda m: m.mission_state == 5)
-        assert cur.total == 4
+        assert cur.total == 3  # ArduPilot does not count home
     finally:
         status, _ = s.stop()
     assert status == 0

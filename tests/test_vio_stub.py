@@ -181,11 +181,13 @@ def test_flight(stub, geo, vehicle_factory):
     v.start_mission()
     assert v.telemetry.mode_role == "mission"
 
-    reached: list[Reached] = []
+    reached: list[Reached] = []  # first events only: PX4 repeats the last one at 1 Hz
 
     def wait_reached(n: int) -> None:
         while len(reached) < n:
-            reached.extend(e for e in v.poll(1.0) if isinstance(e, Reached))
+            for e in v.poll(1.0):
+                if isinstance(e, Reached) and (not reached or e.seq != reached[-1].seq):
+                    reached.append(e)
 
     wait_reached(1)
     # skip waypoint 2 (index 2): go from waypoint 1 straight to waypoint 3
