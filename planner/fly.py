@@ -544,6 +544,9 @@ class Planner:
         self.on_board = None
         self.pending.clear()  # their readings' times belong to the old clock
         self.tagger.forget()
+        # A rebooted autopilot streams only its defaults: ask again now, not when the
+        # position stream is seen stale.
+        self.ask_streams()
 
     def log_track(self, force: bool = False) -> None:
         """Write the positions reported since the last call to the store's track, about

@@ -284,6 +284,12 @@ def test_intruder_cannot_clear_disarm_or_switch_mode(key_file, tmp_path):
         v.clear_mission()
         v.wait_ready(30)
         v.set_mode("guided")
+        # Ready to fly in GUIDED, as a ground station shows it: a SYS_STATUS sent since the
+        # mode changed says the pre-arm checks pass. Then no legitimate command is refused,
+        # and every refusal the stub counts would be the intruder's.
+        before = v.telemetry.messages.get("SYS_STATUS")
+        v.wait_until(lambda t: t.messages.get("SYS_STATUS") is not before and t.prearm_ok,
+                     20, "pre-arm checks passing in GUIDED")
         v.arm()
         v.disarm()
         v.wait_until(lambda t: t.armed is False, 5, "disarmed")

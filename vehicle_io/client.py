@@ -242,7 +242,10 @@ class Vehicle:
             now = time.monotonic()
             if t.home is None and now >= next_request:
                 next_request = now + HOME_REQUEST_S
-                self.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+                try:
+                    self.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+                except CommandError:
+                    pass  # no answer on a lossy link: asked again in HOME_REQUEST_S
             if (t.position is None or not t.has_fix) and now >= next_rates:
                 next_rates = now + RATES_RETRY_S  # the streams it needs never came
                 try:
@@ -279,11 +282,24 @@ class Vehicle:
 
         An autopilot refuses to arm (MAV_RESULT_FAILED or TEMPORARILY_REJECTED) while
         its pre-arm checks are pending, for some seconds after the GPS fix on a real
-        ArduCopter: see `until_accepted`."""
-        self.until_accepted(lambda: self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1),
-                            time.monotonic() + timeout, lambda: f"armable within {timeout:g} s")
+        ArduCopter: see `until_accepted`. While SYS_STATUS says the pre-arm checks fail,
+        nothing is sent (as a ground station waits for "ready to fly")."""
+        deadline = time.monotonic() + timeout
+
+        def send() -> None:
+            self.await_prearm(deadline)
+            self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+
+        self.until_accepted(send, deadline, lambda: f"armable within {timeout:g} s")
         if wait:
             self.wait_until(lambda t: t.armed, 10.0, "armed")
+
+    def await_prearm(self, deadline: float) -> None:
+        """Wait while SYS_STATUS reports the pre-arm checks failing, until shortly before
+        `deadline`: an arming command then would only be refused. Time enough is left to
+        send it anyway, so that a refusal that lasts is named by the autopilot's reply."""
+        left = deadline - 2 * ARM_RETRY_S - time.monotonic()
+        self.wait_until(lambda t: t.prearm_ok is not False, max(0.0, left), "", quiet=True)
 
     def until_accepted(self, send: Callable[[], None], deadline: float,
                        what: Callable[[], str]) -> None:
@@ -339,6 +355,7 @@ class Vehicle:
             if ap.takeoff_mode and self.telemetry.mode_role != ap.takeoff_mode:
                 self.set_mode(ap.takeoff_mode)
             if not self.telemetry.armed:
+                self.await_prearm(deadline)
                 self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
                 self.wait_until(lambda t: t.armed, 10.0, "armed")
             if ap.takeoff_alt_param:
@@ -374,7 +391,8 @@ class Vehicle:
         """Make mission item `seq` the next one flown: MAV_CMD_DO_SET_MISSION_CURRENT, or
         MISSION_SET_CURRENT where the command is unsupported."""
         try:
-            self.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, seq)
+            # param2 = 1 resets a finished mission, so ArduPilot flies it again from `seq`
+            self.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, seq, 1)
         except CommandError as e:
             if e.result not in (mavlink.MAV_RESULT_UNSUPPORTED, mavlink.MAV_RESULT_DENIED):
                 raise
