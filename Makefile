@@ -19,8 +19,7 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/gpht run --config missions/paper.toml
 
-test: $(STAMP) viewer-deps
-	$(BIN)/ruff check planner vehicle_io sim_stub tests bench
+test: lint viewer-deps
 	$(BIN)/pytest -q
 
 # Only the SITL tests, and a missing SITL fails them (docs/sitl.md says how to build it).
@@ -42,13 +41,16 @@ viewer-deps:
 readme-shot: $(STAMP) viewer-deps
 	rm -rf runs/readme-shot
 	$(BIN)/gpht run --config missions/paper.toml --out runs/readme-shot
-	$(BIN)/python -m planner.rerun_shot runs/readme-shot docs/figures/rerun-blueprint.png --width 1600
+	$(BIN)/python -m planner.recording.rerun_shot runs/readme-shot docs/figures/rerun-blueprint.png --width 1600
 
 bench: $(STAMP)
 	$(BIN)/python -m bench
 
+# Style, the floors of the house (pyproject's [tool.importlinter]) and the core's types.
 lint: $(STAMP)
 	$(BIN)/ruff check planner vehicle_io sim_stub tests bench
+	$(BIN)/lint-imports
+	$(BIN)/mypy planner/core planner/scenario
 
 clean:
 	rm -rf $(VENV) runs

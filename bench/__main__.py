@@ -7,7 +7,7 @@ import os
 import sys
 
 from bench.report import FAILED
-from planner.processes import SINGLE_THREADED
+from planner.flight.processes import SINGLE_THREADED
 
 # In-process figures run as gpht runs: one BLAS thread (set before numpy loads).
 for _key, _value in SINGLE_THREADED.items():

@@ -1,4 +1,4 @@
-"""The baseline of `make bench`'s detect_circles figure: planner.hotspots.detect_circles as it
+"""The baseline of `make bench`'s detect_circles figure: planner.core.hotspots.detect_circles as it
 was before issue 15 (commit 0c5c509), kept verbatim so that each run of the bench measures
 the current code against it on the same maps, as the GP figure measures against
 scikit-learn. Not used by gpht itself."""

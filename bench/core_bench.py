@@ -43,10 +43,10 @@ def _best_time(fn, repeats: int) -> float:
 def _unseen_maps() -> list[np.ndarray]:
     """High-intensity maps (100 x 100) that no shipped scenario makes: random point-source
     fields, thresholded as they are and as GP estimates after 15 to 120 readings."""
-    from planner.gp import IncrementalGP
-    from planner.hotspots import high_intensity_map
+    from planner.core.gp import IncrementalGP
+    from planner.core.hotspots import high_intensity_map
     from planner.scenario import grid_points
-    from sim_stub.fields import Sources
+    from planner.scenario.fields import Sources
 
     rng = np.random.default_rng(20260415)
     T = grid_points((0, 1), (0, 1), 100)
@@ -67,7 +67,7 @@ def _unseen_maps() -> list[np.ndarray]:
 
 def detect() -> None:
     from bench import baseline_hotspots as before
-    from planner import hotspots
+    from planner.core import hotspots
 
     extent = (0.0, 1.0, 0.0, 1.0)
     maps = _unseen_maps()
@@ -109,7 +109,7 @@ def gp_update() -> None:
     from sklearn.gaussian_process.kernels import RBF
     from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-    from planner.gp import IncrementalGP
+    from planner.core.gp import IncrementalGP
     from planner.scenario import grid_points
 
     T = grid_points((0, 1), (0, 1), 100)
@@ -149,7 +149,7 @@ def gp_update() -> None:
 _CHILD = """
 import json, sys, time
 from planner.scenario import load, validate
-from planner.simulate import simulate
+from planner.flight.simulate import simulate
 spec = json.loads(sys.argv[1])
 s = load(spec["config"]) if "config" in spec else validate(spec["raw"])
 t = time.perf_counter()
@@ -167,7 +167,7 @@ def _child(spec: dict, timeout: float = 900) -> dict:
 
 
 def _single_threaded() -> dict[str, str]:
-    from planner.processes import child_env
+    from planner.flight.processes import child_env
 
     return child_env()
 
@@ -178,7 +178,7 @@ def paper_experiment() -> None:
          "in process, metrics every step; target <= 0.5 s", ok=r["seconds"] <= 0.5)
     line("paper experiment peak memory", f"{r['peak_mb']:.0f} MB", "target < 300 MB",
          ok=r["peak_mb"] < 300)
-    from planner.processes import SINGLE_THREADED
+    from planner.flight.processes import SINGLE_THREADED
 
     gpht = [sys.executable, "-m", "planner.cli"]
     env = {k: v for k, v in os.environ.items() if k not in SINGLE_THREADED}  # as a user runs it
@@ -213,9 +213,9 @@ def step_table() -> None:
     to size a mission: the GP update alone, and the whole step (update, map, circles,
     relocation) with the circles recomputed (a step whose map did not change skips them).
     One GP per grid, grown through the checkpoints; medians of 3."""
-    from planner.agent import AgentConfig, condition, new_agent, step
+    from planner.core.agent import AgentConfig, condition, new_agent, step
+    from planner.core.sharing import Measurement
     from planner.scenario import validate
-    from planner.sharing import Measurement
 
     ns = (10, 30, 100, 300, 1000)
     grids = (50, 100, 200, 500)

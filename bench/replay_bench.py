@@ -24,8 +24,8 @@ _RECORD = """
 import json, sys, time
 from pathlib import Path
 from planner.scenario import load
-from planner.simulate import simulate
-from planner.rerun_log import RerunTarget
+from planner.flight.simulate import simulate
+from planner.recording.rerun_log import RerunTarget
 s = load(sys.argv[1])
 t, c = time.perf_counter(), time.process_time(); simulate(s)
 off, cpu_off = time.perf_counter() - t, time.process_time() - c
@@ -39,7 +39,7 @@ _FILES = """
 import json, sys, warnings
 from pathlib import Path
 from rerun.chunk import RrdReader
-from planner.replay import load
+from planner.recording.replay import load
 warnings.simplefilter("ignore")
 folder = Path(sys.argv[1])
 run = load([folder])

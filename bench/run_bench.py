@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from bench.report import line
-from planner.processes import gpht_command
+from planner.flight.processes import gpht_command
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = REPO / "missions" / "paper.toml"

@@ -1,5 +1,7 @@
 """Real autopilots: `gpht run` on the paper scenario with the team on ArduCopter SITL and
-on PX4 SITL (SIH) at speedup 5, against the same run on the stub (same seed).
+on PX4 SITL (SIH), against the same run on the stub (same seed). ArduCopter flies at
+speedup 5, where its latency targets are set; PX4's SIH is not lockstep, and four
+instances on 2 cores starve at 3 or more, so PX4 flies at 2.
 
 Prints, per autopilot, the decision latency (reached event to new mission accepted)
 p50 and p99 against their targets, which transfer the uploads used (ArduPilot takes
@@ -22,19 +24,20 @@ from collections import Counter
 from pathlib import Path
 
 from bench.report import line
-from planner import sitl
+from planner.flight import sitl
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = REPO / "missions" / "paper.toml"
-SPEEDUP = 5
+SPEEDUP = 5  # the stub and ArduCopter SITL
+PX4_SPEEDUP = 2
 P50_MS, P99_MS = 30.0, 100.0
 RMSE_REL, INSIDE_ABS = 0.15, 3
 TIMEOUT_S = 1800
 
 
-def gpht_run(out: Path, *flags: object) -> tuple[int, str, float]:
+def gpht_run(out: Path, *flags: object, speedup: float = SPEEDUP) -> tuple[int, str, float]:
     argv = [sys.executable, "-m", "planner.cli", "run", "--config", str(CONFIG),
-            "--speedup", str(SPEEDUP), "--out", str(out), "--rerun", "off",
+            "--speedup", str(speedup), "--out", str(out), "--rerun", "off",
             "--timeout", str(TIMEOUT_S), *map(str, flags)]
     start = time.monotonic()
     r = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=TIMEOUT_S + 120)
@@ -68,10 +71,11 @@ def parity(name: str, got: dict, stub: dict) -> None:
          f"max difference {max(diffs):.0f}", max(diffs) <= INSIDE_ABS)
 
 
-def one(name: str, flags: list[object], stub: dict | None, tmp: Path) -> None:
+def one(name: str, flags: list[object], stub: dict | None, tmp: Path,
+        speedup: float = SPEEDUP) -> None:
     out = tmp / name.split()[0].lower()
     load = f"load {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
-    status, output, wall = gpht_run(out, *flags)
+    status, output, wall = gpht_run(out, *flags, speedup=speedup)
     if status != 0 or not (out / "summary.json").exists():
         last = output.strip().splitlines()[-1] if output.strip() else "no output"
         line(f"gpht run on {name}, paper.toml", f"exit {status}", last, False)
@@ -80,7 +84,7 @@ def one(name: str, flags: list[object], stub: dict | None, tmp: Path) -> None:
     team = s["team"]
     kinds = transfers(out)
     how = ", ".join(f"{n} {k}" for k, n in sorted(kinds.items()))
-    note = f"speedup {SPEEDUP}, uploads: {how}; {load}"
+    note = f"speedup {speedup:g}, uploads: {how}; {load}"
     p50, p99 = team["latency_p50_ms"], team["latency_p99_ms"]
     line(f"{name} decision latency p50 (target < {P50_MS:g} ms)", f"{p50:.1f} ms", note,
          math.isfinite(p50) and p50 < P50_MS)
@@ -108,7 +112,7 @@ def run() -> None:
         else:
             print("[skip] ArduCopter SITL: not built here")
         if px4 is not None:
-            one("PX4 SITL", ["--sitl-px4", px4], stub, tmp)
+            one("PX4 SITL", ["--sitl-px4", px4], stub, tmp, PX4_SPEEDUP)
         else:
             print("[skip] PX4 SITL: not built here")
 

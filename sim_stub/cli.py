@@ -15,13 +15,14 @@ import time
 
 from planner.errors import GphtError
 from planner.scenario import Scenario, ScenarioError, field_of, homes, load, validate
-from sim_stub.fields import FIELD_KINDS
+from planner.scenario.fields import FIELD_KINDS
 from sim_stub.fleet import Fleet
 from sim_stub.mavlink_endpoint import Endpoint
 from sim_stub.personality import PERSONALITIES
 from sim_stub.simvehicle import SimVehicle, StubConfig
 from sim_stub.truth_log import TruthLog
 from sim_stub.vehicle import Params, Vehicle
+from vehicle_io.errors import VehicleIOError
 from vehicle_io.geodesy import GeoFrame
 from vehicle_io.signing import read_key
 
@@ -214,6 +215,6 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(["stub", *(sys.argv[1:] if argv is None else argv)])
     try:
         return int(args.func(args) or 0)
-    except (GphtError, ScenarioError) as exc:
+    except (GphtError, ScenarioError, VehicleIOError) as exc:
         print(f"gpht: error: {exc}", file=sys.stderr)
         return 2

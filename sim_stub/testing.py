@@ -13,7 +13,7 @@ import sys
 import threading
 from pathlib import Path
 
-from planner.processes import free_udp_ports
+from vehicle_io.ports import free_udp_ports
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from planner.agent import AgentConfig, new_agent, step
-from planner.metrics import inside, l2_error, rmse
+from planner.core.agent import AgentConfig, new_agent, step
+from planner.core.metrics import inside, l2_error, rmse
+from planner.core.sharing import Measurement, PeerMessage, in_range
 from planner.scenario import validate
-from planner.sharing import Measurement, PeerMessage, in_range
 
 
 def scenario(mode="data", R_c=0.3, method="gpht"):
@@ -130,7 +130,7 @@ def test_metrics_on_hand_made_cases():
 def test_grid_interpolator_is_scipys_bilinear_and_exact_on_nodes(shape, extent):
     from scipy.interpolate import RegularGridInterpolator
 
-    from planner.sharing import grid_interpolator
+    from planner.core.sharing import grid_interpolator
 
     rng = np.random.default_rng(len(shape) + shape[0])
     values = rng.normal(size=shape)

@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner.commands_run import score
+from planner.cli.run import score
+from planner.flight.simulate import simulate
 from planner.scenario import load
-from planner.simulate import simulate
 from sim_stub.testing import StubProcess, free_udp_base
 
 GPHT = [sys.executable, "-m", "planner.cli"]

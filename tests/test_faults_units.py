@@ -11,12 +11,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.agent import AgentConfig, new_agent, step
-from planner.fly import bounded
-from planner.peers import PeerLink
-from planner.readings import plausible
+from planner.core.agent import AgentConfig, new_agent, step
+from planner.core.sharing import Measurement, PeerMessage
+from planner.flight.fly import bounded
+from planner.flight.peers import PeerLink
+from planner.flight.readings import plausible
 from planner.scenario import validate
-from planner.sharing import Measurement, PeerMessage
 from vehicle_io.geodesy import GeoFrame
 
 KEY = bytes(range(32))

@@ -8,7 +8,7 @@ from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-from planner.gp import IncrementalGP, grid_axes
+from planner.core.gp import IncrementalGP, grid_axes
 from planner.scenario import grid_points
 
 

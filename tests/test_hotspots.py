@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from planner.hotspots import coverage, detect_circles, high_intensity_map, inside_any
+from planner.core.hotspots import coverage, detect_circles, high_intensity_map, inside_any
 from planner.scenario import grid_points
-from sim_stub.fields import paper
+from planner.scenario.fields import paper
 
 EXTENT = (0.0, 1.0, 0.0, 1.0)
 
@@ -113,7 +113,7 @@ def _lazy_greedy_reference(member, min_gain):
 
 @pytest.mark.parametrize("seed", range(6))
 def test_fast_counts_members_and_cover_match_the_direct_computation(seed):
-    from planner.hotspots import _disc_runs, _greedy_cover, _outside_counts
+    from planner.core.hotspots import _disc_runs, _greedy_cover, _outside_counts
 
     rng = np.random.default_rng(seed)
     n = int(rng.integers(20, 90))

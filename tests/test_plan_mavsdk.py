@@ -2,7 +2,7 @@
 
 The stub and `vehicle_io` were written together, so their agreeing proves little on its
 own. Here a second, independent ground station (MAVSDK-Python 4.x, unmodified) drives the
-same `planner.agent.step` against the stub: it takes off, uploads the plan with
+same `planner.core.agent.step` against the stub: it takes off, uploads the plan with
 `mission_raw` (ArduPilot's item 0 is home), follows MISSION_ITEM_REACHED, reads the field
 from the vehicle's NAMED_VALUE_FLOAT "FIELD" (through the `mavlink_direct` plugin) and
 re-uploads the remaining plan whenever the step changes it. The same agent is then flown
@@ -35,10 +35,10 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.plugins.mission_raw import MissionItem
 from test_stub_clients import ask_for_streams
 
-from planner import metrics
-from planner.agent import AgentConfig, AgentState, new_agent, step
+from planner.core import metrics
+from planner.core.agent import AgentConfig, AgentState, new_agent, step
+from planner.flight.simulate import simulate
 from planner.scenario import Scenario, field_of, homes, initial_plans, load
-from planner.simulate import simulate
 from sim_stub.testing import REPO, StubProcess
 from vehicle_io.geodesy import GeoFrame
 

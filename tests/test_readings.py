@@ -8,7 +8,7 @@ import random
 import numpy as np
 import pytest
 
-from planner.readings import Tagger
+from planner.flight.readings import Tagger
 from vehicle_io.geodesy import GeoFrame
 from vehicle_io.geotag import History, position_at
 from vehicle_io.telemetry import Position, SensorReading

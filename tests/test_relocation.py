@@ -4,8 +4,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.hotspots import inside_any
-from planner.relocation import relocate
+from planner.core.hotspots import inside_any
+from planner.core.relocation import relocate
 
 LO, HI = np.zeros(2), np.ones(2)
 circle = st.tuples(st.floats(0, 1), st.floats(0, 1), st.floats(0.02, 0.15))

@@ -20,16 +20,16 @@ import pytest
 import rerun as rr
 from rerun.chunk import Chunk, RrdReader
 
-from planner import replay
-from planner.rerun_layout import RUN_KINDS, views
-from planner.rerun_log import (
+from planner.flight.simulate import simulate
+from planner.recording import replay
+from planner.recording.rerun_layout import RUN_KINDS, views
+from planner.recording.rerun_log import (
     BATCH_STEPS,
     AgentLogger,
     RerunTarget,
     agent_file,
 )
 from planner.scenario import validate
-from planner.simulate import simulate
 
 REPO = Path(__file__).resolve().parents[1]
 STEPS = 14
@@ -174,9 +174,9 @@ def _cut(src: Path, dst: Path, keep: int) -> Path:
 def _planner_like(folder: Path, steps: int) -> list[float]:
     """Drive one agent as a planner process does, flushing after every step (so each
     step is its own chunks in the file); returns the rmse after each step."""
-    from planner import metrics
-    from planner.agent import AgentConfig, new_agent, step
-    from planner.rerun_log import WorldLogger
+    from planner.core import metrics
+    from planner.core.agent import AgentConfig, new_agent, step
+    from planner.recording.rerun_log import WorldLogger
     from planner.scenario import field_of, homes, initial_plans
 
     s = scenario("none", agents=1)
@@ -233,8 +233,8 @@ def test_file_of_a_killed_writer_replays(tmp_path):
         import sys, time
         from pathlib import Path
         import numpy as np
-        from planner.agent import AgentConfig, new_agent, step
-        from planner.rerun_log import AgentLogger, WorldLogger
+        from planner.core.agent import AgentConfig, new_agent, step
+        from planner.recording.rerun_log import AgentLogger, WorldLogger
         from planner.scenario import field_of, homes, initial_plans, validate
         s = validate({{"scenario": {{"agents": 1, "n_trn": 20, "seed": 4}},
                        "domain": {{"grid": 20}}}})
@@ -339,9 +339,9 @@ def test_rerun_off_writes_nothing_and_never_loads_rerun(tmp_path, small_config, 
     probe = subprocess.run([sys.executable, "-c", textwrap.dedent(f"""
         import sys
         from planner.scenario import load
-        from planner.simulate import simulate
-        from planner.rerun_log import AgentLogger
-        from planner.agent import AgentConfig
+        from planner.flight.simulate import simulate
+        from planner.recording.rerun_log import AgentLogger
+        from planner.core.agent import AgentConfig
         s = load({str(small_config)!r})
         simulate(s)
         log = AgentLogger.open({str(tmp_path)!r}, "x", AgentConfig.from_scenario(s, 1),
@@ -355,7 +355,7 @@ def test_rerun_off_writes_nothing_and_never_loads_rerun(tmp_path, small_config, 
 
 def test_strict_mode_turns_a_malformed_log_call_into_an_error(tmp_path):
     s = scenario("none", agents=1)
-    from planner.agent import AgentConfig
+    from planner.core.agent import AgentConfig
 
     log = AgentLogger.open(tmp_path, "strict", AgentConfig.from_scenario(s, 1), strict=True)
     with pytest.raises(Exception):  # noqa: B017 - rerun raises its own error types
@@ -440,8 +440,8 @@ def test_rerun_connect_to_no_viewer_is_a_one_line_error(tmp_path, small_config, 
 
 
 def test_a_restarted_planner_writes_a_segment_that_replays_on(tmp_path):
-    from planner import metrics
-    from planner.agent import AgentConfig, new_agent, step
+    from planner.core import metrics
+    from planner.core.agent import AgentConfig, new_agent, step
     from planner.scenario import field_of, homes, initial_plans
 
     s = scenario("none", agents=1)
@@ -458,7 +458,7 @@ def test_a_restarted_planner_writes_a_segment_that_replays_on(tmp_path):
                 log.log_step(a, step(a, p, float(g(p))))
                 rmse.append(metrics.rmse(truth, a.mean))
     assert agent_file(tmp_path, 1).exists() and agent_file(tmp_path, 1, 1).exists()
-    from planner.rerun_log import WorldLogger
+    from planner.recording.rerun_log import WorldLogger
 
     with WorldLogger.open(tmp_path, "resumed", agents=[1], strict=True) as w:
         w.log_truth(truth, (24, 24))
@@ -475,7 +475,7 @@ def _events(files: list[Path]) -> list[str]:
 
 
 def test_events_name_their_agent_and_have_one_wording_per_kind(tmp_path):
-    from planner.agent import AgentConfig
+    from planner.core.agent import AgentConfig
 
     record(tmp_path / "sim", scenario("data"))
     bodies = _events(replay.run_files([tmp_path / "sim"]))

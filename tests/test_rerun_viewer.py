@@ -1,5 +1,5 @@
 """The default run's recording in the real Rerun viewer: `rerun --screenshot-to` under
-Xvfb with Mesa's software Vulkan (`planner.rerun_shot`), at the last step.
+Xvfb with Mesa's software Vulkan (`planner.recording.rerun_shot`), at the last step.
 
 The PNG is read back cell by cell from the blueprint's own shares: each agent's estimate
 view shows a field (many colours, high contrast) that, at the last step, looks like the
@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner import rerun_shot
-from planner.rerun_layout import RUN_KINDS
+from planner.recording import rerun_shot
+from planner.recording.rerun_layout import RUN_KINDS
 
 REPO = Path(__file__).resolve().parents[1]
 SIZE = (1600, 1000)  # points; the viewer's shot is at 2 pixels per point
@@ -26,7 +26,7 @@ AGENTS = 4
 
 
 def _cells(img: np.ndarray, n_plots: int) -> dict[str, tuple[slice, slice]]:
-    """Pixel boxes of the views, from the shares in `planner.rerun_layout.views`: the
+    """Pixel boxes of the views, from the shares in `planner.recording.rerun_layout.views`: the
     top bar and the collapsed time panel are about 3% of the height each."""
     h, w = img.shape[:2]
     top, bottom = int(0.035 * h), int(0.965 * h)

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from planner.flight.simulate import simulate
 from planner.scenario import load
-from planner.simulate import simulate
 from sim_stub.testing import StubProcess, free_udp_base
 from vehicle_io.missionfiles import read_plan
 

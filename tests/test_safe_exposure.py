@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from planner import exposure
+from planner.core import exposure
 
 
 def step_field(p):

@@ -5,7 +5,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from planner import routing
+from planner.core import routing
 
 EXTENT = (0.0, 1.0, 0.0, 1.0)
 

@@ -2,9 +2,9 @@
 
 import numpy as np
 
-from planner import safe
-from planner.agent import AgentConfig, new_agent, step
-from planner.gp import IncrementalGP
+from planner.core import safe
+from planner.core.agent import AgentConfig, new_agent, step
+from planner.core.gp import IncrementalGP
 from planner.scenario import grid_points, validate
 
 EXTENT = (0.0, 1.0, 0.0, 1.0)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from planner.scenario import ScenarioError, homes, initial_plans, load, validate
-from sim_stub.fields import Grid, Sources, make_field, paper
+from planner.scenario.fields import Grid, Sources, make_field, paper
 
 
 def test_paper_scenario_loads_with_the_papers_values():

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from planner.processes import child_env
+from planner.flight.processes import child_env
 
 GPHT = [sys.executable, "-m", "planner.cli"]
 DASK = str(Path(sys.executable).with_name("dask"))

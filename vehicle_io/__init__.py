@@ -12,6 +12,6 @@ Modules (one job each):
   items        `MissionItem` and the waypoint-mission builder
   missionfiles QGroundControl .plan and QGC WPL 110 .waypoints
   geodesy      `GeoFrame`: domain (x, y) <-> WGS84
-  errors       the `GphtError` subclasses raised here
+  errors       the `VehicleIOError` subclasses raised here
   mav          pymavlink imported with MAVLink 2
 """

@@ -1,12 +1,13 @@
-"""Errors raised by vehicle_io; all are `GphtError`s so the CLI prints them on one line."""
+"""Errors raised by vehicle_io. Each is a `VehicleIOError`, whose message is one line
+for the user and whose `status` is the exit status a command line should end with."""
 
 from __future__ import annotations
 
-from planner.errors import GphtError
 
+class VehicleIOError(Exception):
+    """Base class of every vehicle_io error (a link, a vehicle or a file the user can fix)."""
 
-class VehicleIOError(GphtError):
-    """Base class of every vehicle_io error."""
+    status = 1
 
 
 class LinkURLError(VehicleIOError):

@@ -31,8 +31,6 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
-from planner.errors import GphtError
-
 from .errors import LinkURLError, NoHeartbeatError, VehicleIOError, WrongSystemIdError
 from .mav import drop_partial_frame, mavlink, mavutil
 from .signing import SignatureGuard, SignatureStats, setup_connection
@@ -131,7 +129,7 @@ class Link:
         if signing_key is not None:
             try:
                 self.signing = setup_connection(self.conn, signing_key, link_id)
-            except GphtError:  # a SigningKeyError: not 32 bytes, or a bad link id
+            except VehicleIOError:  # a SigningKeyError: not 32 bytes, or a bad link id
                 self.close()
                 raise
         self.source_system = source_system

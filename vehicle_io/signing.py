@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from planner.errors import GphtError
+from .errors import VehicleIOError
 
 KEY_BYTES = 32
 # The signing timestamp counts 10 µs units since 2015-01-01 00:00:00 GMT (devguide).
@@ -37,7 +37,7 @@ MAVLINK_EPOCH_UNIX_S = 1420070400
 SIGNATURE_LEN = 6  # the trailing 48-bit hash; before it: link id (1) and timestamp (6)
 
 
-class SigningKeyError(GphtError):
+class SigningKeyError(VehicleIOError):
     """A key file that cannot be used (the message names the file, never the key)."""
 
     status = 2

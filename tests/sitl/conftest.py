@@ -1,6 +1,6 @@
 """SITL tests: they fly real autopilots (ArduCopter SITL, PX4 SITL with SIH).
 
-They run when SITL is found (`planner.sitl.found_arducopter` / `found_px4`: the variables
+They run when SITL is found (`planner.flight.sitl.found_arducopter` / `found_px4`: the variables
 GPHT_SITL_ARDUCOPTER + GPHT_SITL_DEFAULTS and GPHT_SITL_PX4_BUILD, or the default build
 folder ~/.cache/gpht/sitl, see docs/sitl.md) and skip with that reason otherwise; with
 GPHT_REQUIRE_SITL=1 (`make test-sitl`) a missing SITL fails instead. Everything SITL

@@ -1,5 +1,5 @@
 """Fly one planner against one SITL instance, inside the private network namespace the
-test made (`unshare -n`): start SITL with `planner.sitl` (the same code as
+test made (`unshare -n`): start SITL with `planner.flight.sitl` (the same code as
 `gpht run --sitl`), run `gpht plan` on it, and do what the case asks midway:
 
 - `one`: fly the mission to the end;
@@ -26,9 +26,9 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from planner import sitl  # noqa: E402
-from planner.commands_run import sitl_homes  # noqa: E402
-from planner.processes import ProcessGroup, gpht_command  # noqa: E402
+from planner.cli.run import sitl_homes  # noqa: E402
+from planner.flight import sitl  # noqa: E402
+from planner.flight.processes import ProcessGroup, gpht_command  # noqa: E402
 from planner.scenario import load  # noqa: E402
 
 FORCE_REBOOT = 20190226  # ArduPilot reboots an armed vehicle only with this in param6

@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from planner import sitl
+from planner.flight import sitl
 
 REPO = Path(__file__).resolve().parents[2]
 RUNNER = Path(__file__).with_name("sitl_runner.py")

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from sitl_support import REPO, in_namespace
 
-from planner import sitl
+from planner.flight import sitl
 
 SCENARIO = """
 [scenario]

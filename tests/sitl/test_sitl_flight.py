@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from sitl_support import REPO, runner
 
-from planner import sitl
+from planner.flight import sitl
 
 ONE = """
 [scenario]
@@ -124,13 +124,7 @@ def test_autopilot_rebooted_mid_mission(autopilot, tmp_path):
 
 
 @pytest.mark.timeout(900)
-def test_team_of_four_with_sharing(autopilot, tmp_path, request):
-    if autopilot == "px4":
-        # Known failure, kept visible: four PX4 SIH instances (not lockstep) starved
-        # each other's simulated sensors on this 2-core machine at speedups 10, 5 and 3
-        # ("Accel #0 fail: TIMEOUT", no home within 60 s). See docs/sitl.md.
-        request.applymarker(pytest.mark.xfail(reason="4 PX4 SIH instances starve on 2 "
-                                              "cores", strict=False))
+def test_team_of_four_with_sharing(autopilot, tmp_path):
     cfg = tmp_path / "team.toml"
     cfg.write_text(TEAM)
     out = tmp_path / "run"
@@ -139,8 +133,10 @@ def test_team_of_four_with_sharing(autopilot, tmp_path, request):
     if autopilot == "ardupilot":
         flag.insert(2, "--sitl-defaults")
     # ArduCopter SITL runs in lockstep (a slow machine only slows it down); PX4's SIH runs
-    # against the clock, and four at a high speedup starve each other's sensors on 2 cores.
-    speedup = "10" if autopilot == "ardupilot" else "3"
+    # against the clock, and four at a high speedup starve each other's sensors on 2 cores
+    # ("Accel #0 fail: TIMEOUT", no home): at 3 they flew here on a quiet machine and
+    # failed under other heavy jobs, so the team flies at 2.
+    speedup = "10" if autopilot == "ardupilot" else "2"
     r = subprocess.run([sys.executable, "-m", "planner.cli", "run", "--config", str(cfg), *flag,
                         "--speedup", speedup, "--out", str(out), "--timeout", "600"],
                        capture_output=True, text=True, timeout=800, cwd=REPO)

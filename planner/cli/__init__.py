@@ -16,19 +16,20 @@ import os
 import sys
 
 from planner.errors import GphtError
-from planner.processes import SINGLE_THREADED
+from planner.flight.processes import SINGLE_THREADED
+from vehicle_io.errors import VehicleIOError
 
 # command -> (module that defines it, its line in `gpht --help`)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "sim": ("planner.commands_offline", "one offline multi-agent run of a scenario"),
-    "compare": ("planner.commands_offline",
+    "sim": ("planner.cli.offline", "one offline multi-agent run of a scenario"),
+    "compare": ("planner.cli.offline",
                 "methods side by side over many seeds, with figures"),
-    "replay": ("planner.commands_replay",
+    "replay": ("planner.cli.replay",
                "check and summarise a recorded run from its .rrd files"),
     "stub": ("sim_stub.cli",
              "run a fleet of simulated MAVLink vehicles that ground software accepts"),
-    "plan": ("planner.commands_plan", "fly one agent's part of GP-HT over MAVLink"),
-    "run": ("planner.commands_run", "stub fleet + one planner per vehicle, then the report"),
+    "plan": ("planner.cli.plan", "fly one agent's part of GP-HT over MAVLink"),
+    "run": ("planner.cli.run", "stub fleet + one planner per vehicle, then the report"),
 }
 
 
@@ -73,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as exc:
         print(f"gpht: error: {exc}", file=sys.stderr)
         return 2
-    except GphtError as exc:
+    except (GphtError, VehicleIOError) as exc:
         print(f"gpht: error: {exc}", file=sys.stderr)
         return exc.status
     except KeyboardInterrupt:

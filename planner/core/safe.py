@@ -9,7 +9,7 @@ three things, and keeps the paper's circles as a logged summary:
 2. A planned point in U moves to the nearest grid cell outside U (an exact Euclidean
    distance transform), not by a random push along one axis.
 3. The leg from the vehicle to the next point is checked against U, and routed round
-   it (`planner.routing.detour`) when it crosses; the remaining points are visited in
+   it (`planner.core.routing.detour`) when it crosses; the remaining points are visited in
    a short order (nearest neighbour, then 2-opt), re-optimised whenever points move.
 
 Keeping the map while staying out
@@ -51,11 +51,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
-from planner import routing
-from planner.hotspots import Extent
+from planner.core import routing
+from planner.core.hotspots import Extent
 
 if TYPE_CHECKING:
-    from planner.agent import AgentState
+    from planner.core.agent import AgentState
 
 HORIZON = 3  # how far ahead deferral looks for a safe next point
 DEFER = True  # put off unsafe next points rather than move them at once
@@ -126,6 +126,7 @@ def _reorder(state: AgentState) -> bool:
         start = state.plan[head[-1]] if len(head) else state.position
         tail = tail[routing.order(start, state.plan[tail], np.arange(len(tail)))]
     perm = np.concatenate([head, tail])
+    assert state.intent is not None  # `safe` keeps the intended points beside its plan
     state.plan, state.intent = state.plan[perm], state.intent[perm]
     return not np.array_equal(perm, idx)
 

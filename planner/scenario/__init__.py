@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from sim_stub.fields import FIELD_KINDS
+from planner.scenario.fields import FIELD_KINDS
 
 METHODS = ("gp", "gpht", "safe")
 SHARING_MODES = ("none", "average", "data")
@@ -292,7 +292,7 @@ def load(path: str | Path) -> Scenario:
 
 def field_of(s: Scenario):
     """The scenario's truth field (for the simulator and metrics only, never a planner)."""
-    from sim_stub.fields import make_field
+    from planner.scenario.fields import make_field
 
     return make_field(s.field, s.domain["x"], s.domain["y"], s.base_dir)
 

@@ -2,7 +2,7 @@
 
 The loop: take off, upload the remaining plan as a waypoint mission and start it; then,
 at each MISSION_ITEM_REACHED, take the reading there, run the agent step (the same
-`planner.agent.step` the offline simulator runs) and, if the remaining plan changed,
+`planner.core.agent.step` the offline simulator runs) and, if the remaining plan changed,
 upload it again and make its first point the current item, so the vehicle flies on
 without stopping and never goes back to a point it has measured. Peers' messages are
 read without waiting and given to the next step. Everything is written to the SQLite
@@ -15,7 +15,7 @@ remaining plan. So an event that races an upload, comes twice or late, or follow
 one, is never misread. A relocation keeps the items already flown in place and rewrites
 the rest, so that an autopilot with partial writes (ArduPilot) gets only what changed.
 
-Readings are geotagged by vehicle time (`planner.readings`): a point is measured by the
+Readings are geotagged by vehicle time (`planner.flight.readings`): a point is measured by the
 reading taken nearest to it, wherever the link put it in the stream. A reached point
 with no such reading yet waits up to SETTLE_S for one (a reordering link delivers it
 late), and points the vehicle passed unreported are measured from the history too.
@@ -30,18 +30,18 @@ from pathlib import Path
 
 import numpy as np
 
-from planner import safe
-from planner.agent import AgentConfig, AgentState, new_agent, step
+from planner.core import safe
+from planner.core.agent import AgentConfig, AgentState, new_agent, step
+from planner.core.sharing import Measurement, PeerMessage
 from planner.errors import GphtError
-from planner.peers import PeerLink
-from planner.readings import Tagged, Tagger, plausible
-from planner.rerun_log import AgentLogger
-from planner.restore import rebuild
+from planner.flight.peers import PeerLink
+from planner.flight.readings import Tagged, Tagger, plausible
+from planner.flight.restore import rebuild
+from planner.flight.store import Store
+from planner.recording.rerun_log import AgentLogger
 from planner.scenario import Scenario, field_of, homes, initial_plans
-from planner.sharing import Measurement, PeerMessage
-from planner.store import Store
 from vehicle_io.client import Vehicle
-from vehicle_io.errors import CommandError, MissionRejectedError
+from vehicle_io.errors import CommandError, MissionRejectedError, VehicleIOError
 from vehicle_io.geodesy import GeoFrame
 from vehicle_io.items import MissionItem, waypoint_seq
 from vehicle_io.mav import mavlink
@@ -234,7 +234,7 @@ class Planner:
                     record(f"failed: {exc}")
                     raise
                 record(f"retry {attempt}: {exc}")
-            except GphtError as exc:
+            except VehicleIOError as exc:
                 self.on_board = None
                 if self.holds(items):
                     outcome = "verified"
@@ -261,7 +261,7 @@ class Planner:
         assert self.vehicle is not None
         try:
             got = self.vehicle.download_mission()
-        except GphtError:
+        except VehicleIOError:
             return False
         skip = 1 if self.vehicle.autopilot.home_is_item0 else 0
         return len(got) == len(items) and got[skip:] == list(items[skip:])
@@ -274,7 +274,7 @@ class Planner:
         assert v is not None
         try:
             v.set_current(waypoint_seq(v.autopilot, index))
-        except GphtError as exc:
+        except VehicleIOError as exc:
             self.event("set-current", f"not confirmed: {exc}")
 
     def upload_of(self, received: float) -> Upload | None:
@@ -304,7 +304,7 @@ class Planner:
         return int(hits[0]) if len(hits) else None
 
     def nearest_reading(self, point: np.ndarray, ev: Reached | None = None) -> Tagged | None:
-        """The unused reading taken nearest to `point` (see `planner.readings`), around
+        """The unused reading taken nearest to `point` (see `planner.flight.readings`), around
         the vehicle time of reached event `ev` (the newest sample received before it),
         or else around the vehicle's clock now."""
         assert self.vehicle is not None
@@ -464,7 +464,7 @@ class Planner:
             self.finish()
             self.store.set_meta(status="done")
             return 0
-        except GphtError as exc:
+        except (GphtError, VehicleIOError) as exc:
             self.store.set_meta(status=f"failed: {exc}")
             self.event("error", str(exc))
             raise
@@ -599,7 +599,7 @@ class Planner:
         self.streams_asked = time.monotonic()
         try:
             self.vehicle.request_rates(DEFAULT_RATES_HZ)
-        except GphtError as exc:
+        except VehicleIOError as exc:
             self.event("link", f"stream request failed: {exc}")
 
     def watch_progress(self) -> None:

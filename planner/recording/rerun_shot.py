@@ -4,10 +4,10 @@
 private Xvfb display with Mesa's software Vulkan (Debian `xvfb`, `mesa-vulkan-drivers`),
 its gRPC server bound to loopback on a free port, its warnings (the notification boxes
 about the software rasterizer and the container) silenced, and with the shot variant
-of the run's blueprint (`planner.rerun_layout.blueprint(shot=True)`): side panels
+of the run's blueprint (`planner.recording.rerun_layout.blueprint(shot=True)`): side panels
 hidden, and playback that ends on the last step before the shot.
 
-    python -m planner.rerun_shot RUN_FOLDER OUT.png [--size 1600x1000] [--width 1600]
+    python -m planner.recording.rerun_shot RUN_FOLDER OUT.png [--size 1600x1000] [--width 1600]
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from planner.rerun_log import APP_ID
+from planner.recording.rerun_log import APP_ID
 
 XVFB = "Xvfb"
 VULKAN_ICDS = Path("/usr/share/vulkan/icd.d")
@@ -96,7 +96,7 @@ def _stop(proc: subprocess.Popen) -> None:
 
 def run_layout(files: list[Path]) -> tuple[list[int], str]:
     """The agents and the run kind of a recording, as its blueprint was made for them."""
-    from planner.replay import load
+    from planner.recording.replay import load
 
     run = load(files)
     flown = any("uploads" in a.metrics for a in run.agents.values())
@@ -106,7 +106,7 @@ def run_layout(files: list[Path]) -> tuple[list[int], str]:
 def _with_blueprint(files: list[Path], out: Path, bp) -> None:
     import rerun as rr
 
-    from planner.replay import read_chunks
+    from planner.recording.replay import read_chunks
 
     chunks = [c for f in files for c in read_chunks(f)]
     run_id = _recording_id(files[0])
@@ -127,7 +127,7 @@ def shoot(files: list[Path], out: Path, *, size: tuple[int, int] = (1600, 1000),
           timeout: float = 240.0) -> Path:
     """Render `files` (one recording) in the viewer at its last step into `out` (PNG, at
     the viewer's pixel density). Raises RuntimeError with the viewer's last words."""
-    from planner.rerun_layout import blueprint
+    from planner.recording.rerun_layout import blueprint
 
     reason = missing()
     if reason:
@@ -178,14 +178,14 @@ def shrink(png: Path, out: Path, width: int) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m planner.rerun_shot", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m planner.recording.rerun_shot", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("run", type=Path, help="a run folder or .rrd files' folder")
     p.add_argument("out", type=Path, help="the PNG to write")
     p.add_argument("--size", default="1600x1000", help="viewer window, in points")
     p.add_argument("--width", type=int, help="shrink the PNG to this width (256 colours)")
     args = p.parse_args(argv)
-    from planner.replay import ReplayError, run_files
+    from planner.recording.replay import ReplayError, run_files
 
     try:
         w, h = (int(v) for v in args.size.lower().split("x"))

@@ -1,14 +1,14 @@
-"""`gpht plan`: run one vehicle's planner process (see `planner.fly`)."""
+"""`gpht plan`: run one vehicle's planner process (see `planner.flight.fly`)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from planner.agent import AgentConfig
+from planner.core.agent import AgentConfig
 from planner.errors import GphtError
-from planner.fly import Planner, PlanOptions
-from planner.peers import parse_endpoint
-from planner.rerun_log import add_rerun_flags, logger_from_args
+from planner.flight.fly import Planner, PlanOptions
+from planner.flight.peers import parse_endpoint
+from planner.recording.rerun_log import add_rerun_flags, logger_from_args
 from planner.scenario import load
 from vehicle_io.signing import read_key
 

@@ -6,7 +6,7 @@ id, and writes its own file (`DIR/agent-I.rrd`, `DIR/world.rrd`; two writers of 
 (`rerun DIR`), as does `gpht replay DIR`; no merged second copy is written. The
 offline simulator, one process, writes one file when given a .rrd path.
 
-Entity paths (pixel coordinates, see `planner.rerun_layout`):
+Entity paths (pixel coordinates, see `planner.recording.rerun_layout`):
 
     /world/truth                 DepthImage float32, static (a driver that knows it)
     /world/config                GphtWorld: scenario name, method, seed, threshold, grid
@@ -57,7 +57,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from planner.rerun_layout import (
+from planner.recording.rerun_layout import (
     CIRCLE_COLOR,
     HOT_COLOR,
     PLOTS,
@@ -77,7 +77,7 @@ from planner.rerun_layout import (
 )
 
 if TYPE_CHECKING:
-    from planner.agent import AgentConfig, AgentState, StepResult
+    from planner.core.agent import AgentConfig, AgentState, StepResult
 
 __all__ = ["APP_ID", "RUN_FILE", "STEP_ARCHETYPE", "WORLD_FILE", "AgentLogger", "FleetRecorder",
            "RerunTarget", "WorldLogger", "agent_file", "estimate_digest", "from_image",
@@ -303,7 +303,7 @@ class WorldLogger(_Logger):
              connect: str | None = None, enabled: bool = True, strict: bool = False,
              rec: Any = None) -> WorldLogger:
         """`path` is a run folder (the file is `world.rrd` in it) or a .rrd path; `kind`
-        picks the blueprint (`planner.rerun_layout.RUN_KINDS`); `rec`: a stream to share
+        picks the blueprint (`planner.recording.rerun_layout.RUN_KINDS`); `rec`: a stream to share
         instead (the caller closes it)."""
         if not enabled:
             return cls(None, "/events/world", strict)
@@ -352,7 +352,7 @@ class WorldLogger(_Logger):
 
 class AgentLogger(_Logger):
     """One agent's recording: config and initial plan (static), then `log_step` after each
-    `planner.agent.step`. One per planner process, or one per agent in the simulator."""
+    `planner.core.agent.step`. One per planner process, or one per agent in the simulator."""
 
     def __init__(self, rec: Any, config: AgentConfig | None, strict: bool,
                  value_range: tuple[float, float] | None, owns: bool = True) -> None:
@@ -639,7 +639,7 @@ class RerunTarget:
 
 def step_times(files: list[Path]) -> dict[int, dict[int, float]]:
     """agent -> step -> sim_time, read from the agents' /gp rows in `files`."""
-    from planner.replay import read_chunks
+    from planner.recording.replay import read_chunks
 
     out: dict[int, dict[int, float]] = {}
     for f in files:
@@ -707,7 +707,7 @@ class FleetRecorder:
                  states: list[AgentState], truth: np.ndarray,
                  metres_per_unit: float = 1.0, speed_m_s: float = 1.0,
                  field=None) -> None:
-        from planner import exposure
+        from planner.core import exposure
 
         ids = [a.config.agent for a in states]
         cfg = states[0].config

@@ -12,8 +12,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from planner.agent import AgentConfig, AgentState, condition, new_agent, set_prior, update_map
-from planner.store import Store
+from planner.core.agent import AgentConfig, AgentState, condition, new_agent, set_prior, update_map
+from planner.flight.store import Store
 
 
 def rebuild(

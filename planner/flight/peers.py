@@ -11,7 +11,7 @@ than one already received from that sender).
 
 Sending never blocks and receiving never waits: a planner must never stall on a peer.
 The range gate and de-duplication are the receiver's agent step's job
-(`planner.agent`), not this module's.
+(`planner.core.agent`), not this module's.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner.sharing import Measurement, PeerMessage
+from planner.core.sharing import Measurement, PeerMessage
 
 MAGIC = b"GPHT"
 CHUNK = 60_000

@@ -9,48 +9,11 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-
-
-def _die_with_parent() -> None:
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        PR_SET_PDEATHSIG = 1
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
-
-
-def gpht_command(*args: object) -> list[str]:
-    """The argv that runs `gpht ARGS` with this interpreter."""
-    return [sys.executable, "-m", "planner.cli", *map(str, args)]
-
-
-def free_udp_ports(count: int, consecutive: bool = False) -> list[int]:
-    """Ports on 127.0.0.1 that are free now (and consecutive, if asked)."""
-    for _ in range(200):
-        socks: list[socket.socket] = []
-        try:
-            first = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            first.bind(("127.0.0.1", 0))
-            socks.append(first)
-            base = first.getsockname()[1]
-            for k in range(1, count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                s.bind(("127.0.0.1", base + k if consecutive else 0))
-                socks.append(s)
-            return [s.getsockname()[1] for s in socks]
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError(f"no {count} free UDP ports found")
-
 
 # One BLAS thread per child unless the caller chose otherwise: N planners and the stub
 # already run in parallel, and the GP's products (at most n_trn rows against the test
@@ -59,6 +22,11 @@ def free_udp_ports(count: int, consecutive: bool = False) -> list[int]:
 # HoughCircles likewise: one thread used a quarter less CPU per call and was faster.
 SINGLE_THREADED = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
                    "OPENCV_FOR_THREADS_NUM": "1"}
+
+
+def gpht_command(*args: object) -> list[str]:
+    """The argv that runs `gpht ARGS` with this interpreter."""
+    return [sys.executable, "-m", "planner.cli", *map(str, args)]
 
 
 def child_env() -> dict[str, str]:

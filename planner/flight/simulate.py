@@ -1,7 +1,7 @@
 """The offline multi-agent experiment of section V: every agent flies straight to each
 planned point and reads the true field there exactly (Assumption 4). Method `safe`
 flies through the via-points of its routed leg first (`AgentState.route`); the flown
-path of every agent is kept, and its exposure (`planner.exposure`) recorded.
+path of every agent is kept, and its exposure (`planner.core.exposure`) recorded.
 
 `simulate(scenario, method)` runs Algorithm 1 for all agents in lock step and records
 per-step metrics against the truth. Agents hear the messages their neighbours published
@@ -14,10 +14,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from planner import exposure, metrics
-from planner.agent import AgentConfig, new_agent, step
-from planner.record import AgentRecord, RunRecord
-from planner.rerun_log import RerunTarget
+from planner.core import exposure, metrics
+from planner.core.agent import AgentConfig, new_agent, step
+from planner.core.record import AgentRecord, RunRecord
+from planner.recording.rerun_log import RerunTarget
 from planner.scenario import Scenario, field_of, homes, initial_plans
 from vehicle_io.geodesy import GeoFrame
 
@@ -30,7 +30,7 @@ def simulate(
     rerun: RerunTarget | None = None,
 ) -> RunRecord:
     """Run the scenario offline with `method` (default: the scenario's); with `rerun`,
-    record it as a run's processes would (`planner.rerun_log.FleetRecorder`)."""
+    record it as a run's processes would (`planner.recording.rerun_log.FleetRecorder`)."""
     method = method or s.scenario["method"]
     g = field_of(s)
     truth = g(s.test_points())
@@ -46,7 +46,7 @@ def simulate(
     values = np.zeros((n_agents, n_trn))
     recorder = None
     if rerun is not None:  # imported here so that a run without recording never loads rerun
-        from planner.rerun_log import FleetRecorder
+        from planner.recording.rerun_log import FleetRecorder
 
         recorder = FleetRecorder(
             rerun, name=s.scenario["name"], method=method, seed=s.scenario["seed"],

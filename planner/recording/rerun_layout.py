@@ -3,7 +3,7 @@ the geometry that puts domain points, images and outlines in one pixel space.
 
 Images are in pixel coordinates (u right, v down; test-grid node (i, j) is the centre of
 pixel (j, ny - 1 - i)), so every point, outline and circle is converted to pixels and
-one Spatial2DView lines them up. Nothing here logs; `planner.rerun_log` does.
+one Spatial2DView lines them up. Nothing here logs; `planner.recording.rerun_log` does.
 
 The blueprint (one per run kind, the same in every file and live stream of a run):
 
@@ -170,7 +170,7 @@ def views(agents: list[int], kind: str = "sim") -> Any:
             name=f"{title} [{unit}]", origin=f"/metrics/{q}",
             plot_legend=rrb.PlotLegend(corner=corner),
         ))
-    # The body starts with the agent (`planner.rerun_log`): the viewer's entity-path
+    # The body starts with the agent (`planner.recording.rerun_log`): the viewer's entity-path
     # column is too narrow to show which agent a line is from.
     events = rrb.TextLogView(
         name="events", origin="/events",
@@ -185,7 +185,7 @@ def views(agents: list[int], kind: str = "sim") -> Any:
 
 
 def blueprint(agents: list[int], kind: str = "sim", *, shot: bool = False):
-    """The default blueprint. `shot`: the variant `planner.rerun_shot` renders: side
+    """The default blueprint. `shot`: the variant `planner.recording.rerun_shot` renders: side
     panels hidden, and playback so fast that the viewer's autoplay ends on the last step
     at once (a blueprint cannot set the time cursor)."""
     import rerun.blueprint as rrb

@@ -88,15 +88,16 @@ def _coarsen(mask: np.ndarray, extent: Extent) -> tuple[np.ndarray, Extent]:
     if f <= 1:
         return mask, extent
     py, px = -ny % f, -nx % f
-    m = np.pad(mask, ((0, py), (0, px)), mode="edge")
-    m = m.reshape(m.shape[0] // f, f, m.shape[1] // f, f).any(axis=(1, 3))
+    padded = np.pad(mask, ((0, py), (0, px)), mode="edge")
+    m = np.asarray(padded.reshape(padded.shape[0] // f, f, padded.shape[1] // f, f)
+                   .any(axis=(1, 3)))
     x0, x1, y0, y1 = extent
     dx, dy = (x1 - x0) / (nx - 1), (y1 - y0) / (ny - 1)
     # Coarse cell centres: the mean of each block's fine centres, clamped to the grid.
     cx0, cy0 = x0 + 0.5 * (f - 1) * dx, y0 + 0.5 * (f - 1) * dy
     cx1 = min(x1, cx0 + (m.shape[1] - 1) * f * dx)
     cy1 = min(y1, cy0 + (m.shape[0] - 1) * f * dy)
-    return m, (cx0, cx1, cy0, cy1)
+    return m, (float(cx0), float(cx1), float(cy0), float(cy1))
 
 
 def _centres(rc: np.ndarray, extent: Extent, shape: tuple[int, int]) -> np.ndarray:
@@ -124,8 +125,8 @@ def detour(
     m, ext = _coarsen(fine, extent)
     ny, nx = m.shape
     u, v, length = _grid_graph(ny, nx)
-    cost = 1.0 + weight * m.ravel().astype(float)
-    w = length * _spacing(ext, m.shape) * 0.5 * (cost[u] + cost[v])
+    cell_cost = 1.0 + weight * m.ravel().astype(float)
+    w = length * _spacing(ext, m.shape) * 0.5 * (cell_cost[u] + cell_cost[v])
     graph = csr_matrix((w, (u, v)), shape=(ny * nx, ny * nx))
     src, dst = (int(r * nx + c) for r, c in cell_of(np.array([a, b]), ext, m.shape))
     _, pred = dijkstra(graph, indices=src, return_predecessors=True)
@@ -151,8 +152,8 @@ def detour(
         i = j
     route = np.vstack([a, path[kept[:-1]], b])
     legs = range(len(route) - 1)
-    cost = sum(np.linalg.norm(route[k + 1] - route[k])
-               + weight * _inside(fine, extent, route[k], route[k + 1]) for k in legs)
+    cost = float(np.sum([np.linalg.norm(route[k + 1] - route[k])
+                         + weight * _inside(fine, extent, route[k], route[k + 1]) for k in legs]))
     if np.linalg.norm(b - a) + weight * _inside(fine, extent, a, b) <= cost + 1e-12:
         return np.zeros((0, 2))  # the straight leg costs no more than going round
     return route[1:-1]

@@ -4,9 +4,9 @@
 measurement (and whatever peers sent since the last step), and runs the rest of the
 loop body: GP update, high-intensity map (eq. 8), circles (eq. 9), relocation of the
 remaining plan (III-C), sharing (III-D). Method `safe` replaces the relocation by
-`planner.safe.replan` (unsafe set by the GP's upper bound, nearest-safe moves, a short
+`planner.core.safe.replan` (unsafe set by the GP's upper bound, nearest-safe moves, a short
 visiting order and a routed next leg in `state.route`; see that module). The offline
-simulator (`planner.simulate`) and the MAVLink planner process call this same function.
+simulator (`planner.flight.simulate`) and the MAVLink planner process call this same function.
 
 The step does no I/O, reads no clock and draws randomness only from the scenario seed,
 agent and step, so the same state and inputs always give the same result. It updates
@@ -16,15 +16,16 @@ n x n_test factor every step would cost more than the step itself.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner import hotspots
-from planner.gp import IncrementalGP
-from planner.relocation import relocate
+from planner.core import hotspots
+from planner.core.gp import IncrementalGP
+from planner.core.relocation import relocate
+from planner.core.sharing import Measurement, PeerMessage, average, grid_interpolator, in_range
 from planner.scenario import Scenario
-from planner.sharing import Measurement, PeerMessage, average, grid_interpolator, in_range
 
 
 @dataclass(frozen=True)
@@ -32,7 +33,7 @@ class AgentConfig:
     """The scenario values one agent needs, with the paper's names."""
 
     agent: int
-    method: str  # gp (no avoidance) | gpht (the paper's method) | safe (planner.safe)
+    method: str  # gp (no avoidance) | gpht (the paper's method) | safe (planner.core.safe)
     seed: int
     test_points: np.ndarray
     grid_shape: tuple[int, int]
@@ -118,7 +119,7 @@ def new_agent(config: AgentConfig, plan: np.ndarray, home: np.ndarray) -> AgentS
     state = AgentState(config=config, gp=gp, plan=np.array(plan, dtype=float),
                        position=np.array(home, dtype=float))
     if config.method == "safe":
-        from planner import safe  # scipy.ndimage and csgraph: loaded only for method safe
+        from planner.core import safe  # scipy.ndimage and csgraph: loaded only for method safe
 
         safe.prepare(state)
     return state
@@ -201,7 +202,7 @@ def update_map(state: AgentState) -> None:
 
 
 def step(
-    state: AgentState, point: np.ndarray, value: float, inbox: list[PeerMessage] = ()
+    state: AgentState, point: np.ndarray, value: float, inbox: Sequence[PeerMessage] = ()
 ) -> StepResult:
     """Algorithm 1's loop body for one agent: the agent has reached the head of its plan
     and read `value` at `point` (where it actually is)."""
@@ -223,15 +224,16 @@ def step(
     moved = failed = 0
     reordered, route = False, 0
     if cfg.method == "safe":
-        from planner import safe
+        from planner.core import safe
 
-        r = safe.replan(state)
-        moved, failed, reordered, route = r.moved, r.failed, r.reordered, r.route
+        replan = safe.replan(state)
+        moved, failed = replan.moved, replan.failed
+        reordered, route = replan.reordered, replan.route
     elif cfg.method == "gpht" and len(state.circles):
         rng = np.random.default_rng([cfg.seed, cfg.agent, state.step, 3])
-        r = relocate(state.plan, state.circles, cfg.lo, cfg.hi, rng, cfg.max_tries)
-        moved, failed = int(r.moved.sum()), r.failed
-        state.plan = r.plan
+        rel = relocate(state.plan, state.circles, cfg.lo, cfg.hi, rng, cfg.max_tries)
+        moved, failed = int(rel.moved.sum()), rel.failed
+        state.plan = rel.plan
     state.relocations += moved
     state.relocation_failures += failed
     state.step += 1

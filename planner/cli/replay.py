@@ -16,10 +16,10 @@ from pathlib import Path
 
 from rich.console import Console
 
-from planner import figures
-from planner.commands_offline import agent_table
+from planner.cli.offline import agent_table
 from planner.errors import GphtError
-from planner.replay import ReplayError, load, replay
+from planner.recording import figures
+from planner.recording.replay import ReplayError, load, replay
 
 
 class ReplayMismatch(GphtError):

@@ -2,7 +2,7 @@
 report.
 
 It starts the fleet (`gpht stub` with N vehicles, or with `--sitl` / `--sitl-px4` one
-SITL autopilot per agent, see `planner.sitl`) and N `gpht plan` processes (each with its
+SITL autopilot per agent, see `planner.flight.sitl`) and N `gpht plan` processes (each with its
 own UDP peer port, told about the others), waits for them, stops everything it started,
 and then scores the run against the truth, which only this command knows: a table per
 agent and for the team, `summary.json`, the figures and, per agent, the executed `.plan`
@@ -22,18 +22,21 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from planner import figures, metrics, sitl
-from planner.agent import AgentConfig
-from planner.commands_offline import agent_table
+from planner.cli.offline import agent_table
+from planner.core import metrics
+from planner.core.agent import AgentConfig
+from planner.core.exposure import trajectory
+from planner.core.record import AgentRecord, RunRecord, team_figures
 from planner.errors import GphtError
-from planner.exposure import trajectory
-from planner.processes import ProcessGroup, free_udp_ports, gpht_command, wait_for_line
-from planner.record import AgentRecord, RunRecord, team_figures
-from planner.rerun_log import WorldLogger, log_scores
-from planner.restore import rebuild
+from planner.flight import sitl
+from planner.flight.processes import ProcessGroup, gpht_command, wait_for_line
+from planner.flight.restore import rebuild
+from planner.flight.store import Store
+from planner.recording import figures
+from planner.recording.rerun_log import WorldLogger, log_scores
 from planner.scenario import Scenario, field_of, homes, initial_plans, load
-from planner.store import Store
 from vehicle_io.geodesy import GeoFrame
+from vehicle_io.ports import free_udp_ports
 from vehicle_io.signing import read_key
 
 SCORES_FILE = "scores.rrd"

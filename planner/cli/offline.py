@@ -18,15 +18,15 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from planner import sweep
+from planner.cli import sweep
+from planner.core.record import RunRecord
 from planner.errors import GphtError
-from planner.record import RunRecord
-from planner.rerun_log import add_rerun_flags, finish_recording, sim_target
+from planner.flight.simulate import simulate
+from planner.recording.rerun_log import add_rerun_flags, finish_recording, sim_target
 from planner.scenario import METHODS, Scenario, load
-from planner.simulate import simulate
 
 SUMMARY_KEYS = ("rmse", "l2_error", "inside_count", "inside_intensity")
-PATH_KEYS = ("path_exposure", "time_above_s", "distance")  # planner.exposure, team totals
+PATH_KEYS = ("path_exposure", "time_above_s", "distance")  # planner.core.exposure, team totals
 
 
 def add_parser(sub) -> None:
@@ -86,7 +86,7 @@ def cmd_sim(args) -> int:
     if target:
         Console().print(f"recorded {finish_recording(target, args.rerun)}")
     if args.out:
-        from planner import figures  # matplotlib: loaded only when figures are drawn
+        from planner.recording import figures  # matplotlib: loaded only when figures are drawn
 
         figures.run_figures(rec, args.out)
         (args.out / "summary.json").write_text(json.dumps(rec.team(), indent=2))
@@ -131,7 +131,7 @@ def _compare_one(args, config, s, out: Path) -> None:
         raise GphtError(f"--seeds: must be >= 1, got {args.seeds}")
     seed0 = s.scenario["seed"]
     # The scenario itself travels with each job, so a cluster's workers need no copy of
-    # the file; each result is kept in out/jobs as it arrives (planner.sweep).
+    # the file; each result is kept in out/jobs as it arrives (planner.cli.sweep).
     jobs = [(s, seed0 + k, m) for k in range(args.seeds) for m in methods]
     by_method: dict[str, list[RunRecord]] = {m: [] for m in methods}
     with Progress(TextColumn(f"compare {s.scenario['name']}"), BarColumn(), MofNCompleteColumn(),
@@ -148,7 +148,7 @@ def _compare_one(args, config, s, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     first = by_method["gpht"][0] if "gpht" in by_method else results[0]
-    from planner import figures  # matplotlib: loaded only when figures are drawn
+    from planner.recording import figures  # matplotlib: loaded only when figures are drawn
 
     paths = (figures.run_figures(first, out) + figures.comparison_figures(by_method, out)
              + figures.paths_figure(by_method, out))

@@ -2,7 +2,7 @@
 
 `read_chunks(path)` reads one file with rerun's own reader (`rerun.chunk.RrdReader`, no
 viewer), also a file cut short by a killed writer: the reader drops an incomplete last
-message. `load(paths)` collects what `planner.rerun_log` wrote; `replay(run, step)`
+message. `load(paths)` collects what `planner.recording.rerun_log` wrote; `replay(run, step)`
 re-conditions each agent's GP on its logged measurement sequence (and logged priors),
 checks the recomputed float64 estimate against the digest logged at every step, bit
 for bit, and rebuilds the `RunRecord` from which `gpht run` and `gpht sim` print their
@@ -28,17 +28,17 @@ from typing import Any
 
 import numpy as np
 
-from planner import metrics
-from planner.gp import IncrementalGP
-from planner.record import AgentRecord, RunRecord
-from planner.rerun_log import (
+from planner.core import metrics
+from planner.core.gp import IncrementalGP
+from planner.core.record import AgentRecord, RunRecord
+from planner.core.sharing import grid_interpolator
+from planner.recording.rerun_log import (
     RUN_FILE,
     STEP_ARCHETYPE,
     estimate_digest,
     from_image,
     recording_files,
 )
-from planner.sharing import grid_interpolator
 
 TOLERANCE = 1e-9  # files of older versions logged the float64 image, not a digest
 TESTED_RERUN = ((0, 46), (0, 47))  # [from, to) (major, minor) releases

@@ -16,7 +16,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
-from planner.record import RunRecord  # noqa: E402
+from planner.core.record import RunRecord  # noqa: E402
 
 
 def _image(ax, values, rec: RunRecord, cmap="viridis", **kw):

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner import metrics
+from planner.core import metrics
 
 
 @dataclass

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.sharing import Measurement
+from planner.core.sharing import Measurement
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);

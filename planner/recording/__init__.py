@@ -1,0 +1,4 @@
+"""What a run leaves for people to look at: Rerun recordings and their blueprint
+(`rerun_log`, `rerun_layout`, `rerun_shot`), their bit-exact replay (`replay`) and the
+matplotlib figures (`figures`). It may import the core, never the processes or the CLI.
+"""
