@@ -75,3 +75,17 @@ def test_grid_field_is_bilinear(tmp_path):
     assert isinstance(f, Grid)
     np.testing.assert_allclose(f(np.array([[0, 0], [1, 0], [0, 1], [0.5, 0.5]])),
                                [0, 1, 2, 1.5])
+
+
+def test_agent_config_defaults_are_the_schema_defaults(tmp_path):
+    """The one default of `hotspots.kappa` is the schema's: an AgentConfig made without a
+    scenario gets the same kappa as one made from a scenario that leaves it out."""
+    from planner.core.agent import AgentConfig
+    from planner.scenario import default, load
+
+    path = tmp_path / "s.toml"
+    path.write_text('[scenario]\nname = "k"\n')
+    cfg = AgentConfig.from_scenario(load(path), 1)
+    bare = AgentConfig(**{k: getattr(cfg, k) for k in AgentConfig.__dataclass_fields__
+                          if k != "kappa"})
+    assert bare.kappa == cfg.kappa == default("hotspots", "kappa") == 0.75

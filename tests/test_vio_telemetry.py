@@ -112,3 +112,26 @@ def test_unreachable_tcp_and_busy_udp_ports_are_one_line_errors():
         port = s.getsockname()[1]
         with pytest.raises(VehicleIOError, match="in use"):
             Vehicle.connect(f"udpin:127.0.0.1:{port}", 1, 1)
+
+
+def statustext(text: str, chunk_id: int = 0, seq: int = 0):
+    return mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_CRITICAL, text.encode(),
+                                              chunk_id, seq)
+
+
+def test_prearm_texts_of_both_autopilots_are_kept_whole():
+    """ArduPilot answers an arming command with one "Arm: ..." text per failing check;
+    PX4 sends "Arming denied: ..." in two chunks of one id (as PX4 1.16 SITL does)."""
+    wire, t = Wire(), Telemetry(1, PX4, "FIELD")
+    assert t.update(wire(statustext("Arm: GPS 1: Bad fix")), now=1.0)[0].text == \
+        "Arm: GPS 1: Bad fix"
+    first = "Arming denied: Resolve system health failures firs"
+    assert len(first) == 50  # a full chunk: more follow
+    assert t.update(wire(statustext(first, chunk_id=7, seq=0)), now=2.0) == []
+    assert t.last_prearm == "Arm: GPS 1: Bad fix"
+    (ev,) = t.update(wire(statustext("t\t", chunk_id=7, seq=1)), now=2.1)
+    assert ev.text == "Arming denied: Resolve system health failures first"
+    assert t.last_prearm == ev.text
+    # Other texts are events, not pre-arm reasons.
+    t.update(wire(statustext("EKF3 IMU0 is using GPS")), now=3.0)
+    assert t.last_prearm == ev.text

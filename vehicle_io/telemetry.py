@@ -100,6 +100,10 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     # ArduCopter never reports its GPS fix.
     mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 2.0,
 }
+# How autopilots word a refusal to arm: ArduPilot's pre-arm checks and arming answer,
+# PX4's arming refusal.
+PREARM_PREFIXES = ("PreArm:", "Arm:", "Preflight Fail", "Arming denied")
+STATUSTEXT_CHUNK = 50  # characters in one STATUSTEXT
 GPS_HEALTH = mavlink.MAV_SYS_STATUS_SENSOR_GPS
 PREARM_HEALTH = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 
@@ -141,6 +145,7 @@ class Telemetry:
         self.reading_history: History[SensorReading] = History(history)
         self.sys_status_health: int | None = None  # SYS_STATUS onboard_control_sensors_health
         self.sys_status_present: int = 0
+        self._chunks: dict[int, list[str]] = {}  # STATUSTEXT id -> the chunks so far
         self.prearm_texts: deque[str] = deque(maxlen=20)  # the autopilot's "PreArm: ..." texts
         self.reached: deque[Reached] = deque()  # consumed by the caller: pop_reached()
         self.reached_history: deque[Reached] = deque(maxlen=history)
@@ -299,6 +304,17 @@ class Telemetry:
 
     def _on_statustext(self, msg, now: float) -> list[Event]:
         text = msg.text.rstrip("\x00") if isinstance(msg.text, str) else str(msg.text)
-        if text.startswith(("PreArm:", "Arm:", "Preflight Fail")):
+        chunk_id = getattr(msg, "id", 0)
+        if chunk_id:
+            # A text longer than one message comes in chunks of STATUSTEXT_CHUNK chars
+            # with the same id (PX4 splits its "Arming denied: ..."); a shorter chunk
+            # ends it.
+            parts = self._chunks.setdefault(chunk_id, [])
+            parts.append(text)
+            if len(text) >= STATUSTEXT_CHUNK:
+                return []
+            text = "".join(self._chunks.pop(chunk_id))
+        text = text.strip()
+        if text.startswith(PREARM_PREFIXES):
             self.prearm_texts.append(text)
         return [StatusText(msg.severity, text, now)]

@@ -25,7 +25,7 @@ from planner.core import hotspots
 from planner.core.gp import IncrementalGP
 from planner.core.relocation import relocate
 from planner.core.sharing import Measurement, PeerMessage, average, grid_interpolator, in_range
-from planner.scenario import Scenario
+from planner.scenario import Scenario, default
 
 
 @dataclass(frozen=True)
@@ -48,7 +48,8 @@ class AgentConfig:
     max_tries: int
     sharing: str
     R_c: float
-    kappa: float = 2.0  # `safe`: the unsafe set is mu + kappa sigma > threshold
+    # `safe`: the unsafe set is mu + kappa sigma > threshold
+    kappa: float = default("hotspots", "kappa")
 
     @classmethod
     def from_scenario(cls, s: Scenario, agent: int, method: str | None = None) -> AgentConfig:
@@ -112,6 +113,33 @@ class AgentState:
     def var(self) -> np.ndarray:
         """The diagonal of the agent's posterior covariance S over the test grid."""
         return self.gp.var
+
+
+def snapshot(state: AgentState) -> dict[str, object]:
+    """What a restarted agent cannot recompute from its measurements and its plan: the
+    counters and the method's bookkeeping, as plain JSON-able values (see `resume`)."""
+    return {
+        "relocations": state.relocations, "relocation_failures": state.relocation_failures,
+        "peers_met": state.peers_met, "order_changes": state.order_changes,
+        "detours": state.detours, "deferred": state.deferred,
+        "deferred_once": sorted(state.deferred_once), "seen_messages": sorted(state.seen_messages),
+        "intent": None if state.intent is None else state.intent.tolist(),
+        "route": state.route.tolist(),
+    }
+
+
+def resume(state: AgentState, snap: dict) -> None:
+    """Put back what `snapshot` kept, onto a state rebuilt from the measurements."""
+    for key in ("relocations", "relocation_failures", "peers_met", "order_changes", "detours",
+                "deferred"):
+        setattr(state, key, int(snap[key]))
+    state.deferred_once = {(float(x), float(y)) for x, y in snap["deferred_once"]}
+    state.seen_messages = {(int(a), int(b)) for a, b in snap["seen_messages"]}
+    state.route = np.array(snap["route"], dtype=float).reshape(-1, 2)
+    if snap["intent"] is not None:
+        intent = np.array(snap["intent"], dtype=float).reshape(-1, 2)
+        # The intended points go with the plan they were saved beside.
+        state.intent = intent if len(intent) == len(state.plan) else state.plan.copy()
 
 
 def new_agent(config: AgentConfig, plan: np.ndarray, home: np.ndarray) -> AgentState:

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from planner.core import safe
-from planner.core.agent import AgentConfig, AgentState, new_agent, step
+from planner.core.agent import AgentConfig, AgentState, new_agent, snapshot, step
 from planner.core.sharing import Measurement, PeerMessage
 from planner.errors import GphtError
 from planner.flight.peers import PeerLink
@@ -429,6 +429,7 @@ class Planner:
             self.peer_link.send(result.outbox)
         if result.plan_changed:
             self.save_plan(f"relocated {result.moved}")
+        self.store.set_meta(agent=snapshot(st))  # for a restart: see `restore.rebuild`
         if self.options.rerun is not None:
             self.unlogged = (result, sim_time)
         return result.plan_changed

@@ -12,7 +12,15 @@ from collections.abc import Callable
 
 import numpy as np
 
-from planner.core.agent import AgentConfig, AgentState, condition, new_agent, set_prior, update_map
+from planner.core.agent import (
+    AgentConfig,
+    AgentState,
+    condition,
+    new_agent,
+    resume,
+    set_prior,
+    update_map,
+)
 from planner.flight.store import Store
 
 
@@ -51,5 +59,8 @@ def rebuild(
         # the current step have been flown since.
         _, made_at, points = latest
         state.plan = points[max(0, state.step - made_at):]
+    snap = store.meta().get("agent")
+    if isinstance(snap, dict):
+        resume(state, snap)
     update_map(state)
     return state

@@ -212,6 +212,11 @@ class Scenario:
         return validate(raw, self.path)
 
 
+def default(table: str, key: str) -> Any:
+    """The schema's default of `[table] key`: the one place a default is written."""
+    return SCHEMA[table][key][1]
+
+
 def grid_points(x_range: tuple[float, float], y_range: tuple[float, float], n: int) -> np.ndarray:
     xs = np.linspace(*x_range, n)
     ys = np.linspace(*y_range, n)

@@ -1,0 +1,49 @@
+"""A restarted planner's agent (`restore.rebuild` from the SQLite store) is the agent that
+stopped: its estimate, its plan, and also its counters and the `safe` method's
+bookkeeping (deferred points, intended points), which the measurements alone do not give."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planner.core.agent import AgentConfig, new_agent, snapshot, step
+from planner.flight.restore import rebuild
+from planner.flight.store import Store
+from planner.scenario import field_of, homes, initial_plans, validate
+
+SCENARIO = {
+    "scenario": {"name": "restore", "seed": 3, "agents": 1, "n_trn": 40, "method": "safe"},
+    "domain": {"grid": 40},
+    "field": {"kind": "sources", "background": 0.1,
+              "sources": [{"x": 0.5, "y": 0.5, "strength": 2.0, "width": 0.15},
+                          {"x": 0.2, "y": 0.8, "strength": 1.6, "width": 0.08}]},
+}
+
+
+def test_rebuild_restores_counters_and_method_bookkeeping(tmp_path):
+    s = validate(SCENARIO)
+    cfg = AgentConfig.from_scenario(s, 1)
+    truth = field_of(s)
+    plan0, home0 = initial_plans(s)[0], homes(s)[0]
+    state = new_agent(cfg, plan0, home0)
+    store = Store(tmp_path / "agent-1.sqlite")
+    store.add_plan(0, "initial", state.plan)
+    # What the planner process stores per step (planner.flight.fly.Planner.take_step).
+    for _ in range(25):
+        point = state.plan[0]
+        value = float(truth(point[None, :])[0])
+        result = step(state, point, value)
+        store.add_measurement(result.measurement, result.step)
+        if result.plan_changed:
+            store.add_plan(state.step, "relocated", state.plan)
+        store.set_meta(agent=snapshot(state))
+    assert state.relocations + state.deferred + state.order_changes > 1  # something to keep
+    back = rebuild(cfg, store, plan0, home0)
+    store.close()
+    assert back.step == state.step
+    np.testing.assert_array_equal(back.mean, state.mean)
+    np.testing.assert_array_equal(back.plan, state.plan)
+    np.testing.assert_array_equal(back.intent, state.intent)
+    for key in ("relocations", "relocation_failures", "peers_met", "order_changes",
+                "detours", "deferred", "deferred_once", "seen_messages"):
+        assert getattr(back, key) == getattr(state, key), key
