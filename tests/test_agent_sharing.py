@@ -8,6 +8,8 @@ from planner.core.metrics import inside, l2_error, rmse
 from planner.core.sharing import Measurement, PeerMessage, in_range
 from planner.scenario import validate
 
+pytestmark = pytest.mark.unit
+
 
 def scenario(mode="data", R_c=0.3, method="gpht"):
     return validate({

@@ -6,7 +6,11 @@ import importlib
 import subprocess
 import sys
 
+import pytest
+
 from planner.cli import COMMANDS, build_parser
+
+pytestmark = pytest.mark.unit
 
 HEAVY = ("matplotlib", "pymavlink", "mavsdk", "rerun", "dask", "distributed",
          "scipy")

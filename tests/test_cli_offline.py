@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.flight
+
 GPHT = [sys.executable, "-m", "planner.cli"]
 
 

@@ -23,6 +23,8 @@ from planner.flight.simulate import simulate
 from planner.scenario import load
 from sim_stub.testing import StubProcess, free_udp_base
 
+pytestmark = pytest.mark.flight
+
 GPHT = [sys.executable, "-m", "planner.cli"]
 
 ONE = """

@@ -19,6 +19,8 @@ from planner.flight.readings import plausible
 from planner.scenario import validate
 from vehicle_io.geodesy import GeoFrame
 
+pytestmark = pytest.mark.unit
+
 KEY = bytes(range(32))
 OTHER = bytes(range(1, 33))
 

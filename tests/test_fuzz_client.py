@@ -24,6 +24,8 @@ from vehicle_io.mav import mavlink
 from vehicle_io.signing import enable_signing
 from vehicle_io.telemetry import Reached, SensorReading, Telemetry
 
+pytestmark = pytest.mark.stub
+
 FUZZ = settings(max_examples=150, deadline=None, database=None,
                 suppress_health_check=list(HealthCheck))  # fmt: skip
 i32 = st.integers(-(2**31), 2**31 - 1)

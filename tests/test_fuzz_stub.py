@@ -25,6 +25,8 @@ from vehicle_io.client import Vehicle
 from vehicle_io.geodesy import GeoFrame
 from vehicle_io.mav import mavlink
 
+pytestmark = pytest.mark.stub
+
 CONFIG = REPO / "missions" / "paper.toml"
 EXAMPLES = 120
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, database=None,

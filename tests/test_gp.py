@@ -11,6 +11,8 @@ from sklearn.gaussian_process.kernels import ConstantKernel as C
 from planner.core.gp import IncrementalGP, grid_axes
 from planner.scenario import grid_points
 
+pytestmark = pytest.mark.unit
+
 
 def sklearn_gp(X, y, alpha, beta, noise):
     kernel = C(alpha**2, "fixed") * RBF(beta, "fixed")

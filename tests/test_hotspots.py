@@ -7,6 +7,8 @@ from planner.core.hotspots import coverage, detect_circles, high_intensity_map, 
 from planner.scenario import grid_points
 from planner.scenario.fields import paper
 
+pytestmark = pytest.mark.unit
+
 EXTENT = (0.0, 1.0, 0.0, 1.0)
 
 

@@ -42,6 +42,8 @@ from planner.scenario import Scenario, field_of, homes, initial_plans, load
 from sim_stub.testing import REPO, StubProcess
 from vehicle_io.geodesy import GeoFrame
 
+pytestmark = pytest.mark.flight
+
 SPEEDUP = 50  # both flights; legs of ~100 m still take ~0.2 s of wall time
 N_TRN = 20
 # Seed 3 relocates the plan three times in 20 steps offline, so re-uploads are exercised.

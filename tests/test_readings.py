@@ -13,6 +13,8 @@ from vehicle_io.geodesy import GeoFrame
 from vehicle_io.geotag import History, position_at
 from vehicle_io.telemetry import Position, SensorReading
 
+pytestmark = pytest.mark.unit
+
 FRAME = GeoFrame(-35.0, 149.0, 500.0, (0.0, 1.0), (0.0, 1.0), 100.0)  # 100 m side
 
 

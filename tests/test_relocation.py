@@ -1,11 +1,14 @@
 """Relocation out of circles (section III-C), as properties over random inputs."""
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner.core.hotspots import inside_any
 from planner.core.relocation import relocate
+
+pytestmark = pytest.mark.unit
 
 LO, HI = np.zeros(2), np.ones(2)
 circle = st.tuples(st.floats(0, 1), st.floats(0, 1), st.floats(0.02, 0.15))

@@ -31,6 +31,8 @@ from planner.recording.rerun_log import (
 )
 from planner.scenario import validate
 
+pytestmark = pytest.mark.flight
+
 REPO = Path(__file__).resolve().parents[1]
 STEPS = 14
 

@@ -20,6 +20,8 @@ import pytest
 from planner.recording import rerun_shot
 from planner.recording.rerun_layout import RUN_KINDS
 
+pytestmark = pytest.mark.flight
+
 REPO = Path(__file__).resolve().parents[1]
 SIZE = (1600, 1000)  # points; the viewer's shot is at 2 pixels per point
 AGENTS = 4

@@ -5,11 +5,14 @@ bookkeeping (deferred points, intended points), which the measurements alone do 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from planner.core.agent import AgentConfig, new_agent, snapshot, step
 from planner.flight.restore import rebuild
 from planner.flight.store import Store
 from planner.scenario import field_of, homes, initial_plans, validate
+
+pytestmark = pytest.mark.unit
 
 SCENARIO = {
     "scenario": {"name": "restore", "seed": 3, "agents": 1, "n_trn": 40, "method": "safe"},

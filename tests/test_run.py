@@ -17,6 +17,8 @@ from planner.scenario import load
 from sim_stub.testing import StubProcess, free_udp_base
 from vehicle_io.missionfiles import read_plan
 
+pytestmark = pytest.mark.flight
+
 GPHT = [sys.executable, "-m", "planner.cli"]
 
 # Sharing off: parity then isolates what flight changes (readings taken where the

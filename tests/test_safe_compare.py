@@ -4,6 +4,10 @@ import json
 import subprocess
 import sys
 
+import pytest
+
+pytestmark = pytest.mark.flight
+
 GPHT = [sys.executable, "-m", "planner.cli"]
 
 TINY = """

@@ -5,6 +5,8 @@ import pytest
 
 from planner.core import exposure
 
+pytestmark = pytest.mark.unit
+
 
 def step_field(p):
     """3 for x > 0.5, else 0."""

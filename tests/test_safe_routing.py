@@ -1,11 +1,14 @@
 """Routing for `safe`: the leg check, detours round a planted unsafe blob, and ordering."""
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from planner.core import routing
+
+pytestmark = pytest.mark.unit
 
 EXTENT = (0.0, 1.0, 0.0, 1.0)
 

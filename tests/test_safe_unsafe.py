@@ -1,11 +1,14 @@
 """Method `safe`: the unsafe set by the GP's upper bound, nearest-safe moves, and the step."""
 
 import numpy as np
+import pytest
 
 from planner.core import safe
 from planner.core.agent import AgentConfig, new_agent, step
 from planner.core.gp import IncrementalGP
 from planner.scenario import grid_points, validate
+
+pytestmark = pytest.mark.unit
 
 EXTENT = (0.0, 1.0, 0.0, 1.0)
 

@@ -8,6 +8,8 @@ import pytest
 from planner.scenario import ScenarioError, homes, initial_plans, load, validate
 from planner.scenario.fields import Grid, Sources, make_field, paper
 
+pytestmark = pytest.mark.unit
+
 
 def test_paper_scenario_loads_with_the_papers_values():
     s = load("missions/paper.toml")

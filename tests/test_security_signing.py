@@ -37,6 +37,8 @@ from vehicle_io.signing import (
 )
 from vehicle_io.telemetry import ArmedChanged, ModeChanged
 
+pytestmark = pytest.mark.stub
+
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = REPO / "missions" / "paper.toml"
 ALT = 20.0

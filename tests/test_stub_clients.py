@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.stub
+
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil, mavwp  # noqa: E402
 

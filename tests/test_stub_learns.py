@@ -12,6 +12,8 @@ from test_stub_clients import ask, expect, gcs, mavutil
 
 from sim_stub.testing import StubProcess
 
+pytestmark = pytest.mark.stub
+
 M = mavutil.mavlink
 GPI = M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 TELEMETRY = {"SYS_STATUS", "GPS_RAW_INT", "GLOBAL_POSITION_INT", "ATTITUDE",

@@ -17,6 +17,8 @@ from test_stub_clients import ask_for_streams
 
 from sim_stub.testing import StubProcess
 
+pytestmark = pytest.mark.stub
+
 ALT = 15.0
 
 

@@ -11,6 +11,8 @@ from test_stub_clients import ask, expect, gcs, upload
 
 from sim_stub.testing import StubProcess
 
+pytestmark = pytest.mark.stub
+
 M = __import__("pymavlink.mavutil", fromlist=["mavlink"]).mavlink
 
 

@@ -17,6 +17,8 @@ import pytest
 
 from planner.flight.processes import child_env
 
+pytestmark = pytest.mark.flight
+
 GPHT = [sys.executable, "-m", "planner.cli"]
 DASK = str(Path(sys.executable).with_name("dask"))
 

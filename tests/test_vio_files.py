@@ -19,6 +19,8 @@ from vehicle_io.missionfiles import (
     write_waypoints,
 )
 
+pytestmark = pytest.mark.unit
+
 POINTS = [(-35.363262, 149.165237, 20.0), (-35.3633, 149.1653, 25.5), (-35.36341, 149.16544, 20)]
 HOME = (-35.3632, 149.1652, 584.0)
 

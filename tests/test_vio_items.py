@@ -20,6 +20,8 @@ from vehicle_io.items import (
 from vehicle_io.mav import mavlink, mavutil
 from vehicle_io.mission import check_items
 
+pytestmark = pytest.mark.unit
+
 PTS = [(-35.0, 149.0, 20.0), (-35.001, 149.001, 20.0)]
 
 

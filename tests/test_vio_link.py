@@ -10,6 +10,8 @@ from vehicle_io.client import Vehicle
 from vehicle_io.errors import LinkURLError, NoHeartbeatError, WrongSystemIdError
 from vehicle_io.link import parse_url
 
+pytestmark = pytest.mark.stub
+
 
 @pytest.mark.parametrize(
     "url, scheme, device",

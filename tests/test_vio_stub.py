@@ -32,6 +32,8 @@ from vehicle_io.items import waypoint_seq
 from vehicle_io.mav import mavlink
 from vehicle_io.telemetry import Reached
 
+pytestmark = pytest.mark.stub
+
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = REPO / "missions" / "paper.toml"
 VEHICLES = 3

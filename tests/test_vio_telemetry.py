@@ -19,6 +19,8 @@ from vehicle_io.telemetry import (
     Telemetry,
 )
 
+pytestmark = pytest.mark.unit
+
 
 class Wire:
     """Packs messages as system `sysid` would send them and parses them back."""
