@@ -145,3 +145,12 @@ def test_grid_interpolator_is_scipys_bilinear_and_exact_on_nodes(shape, extent):
     np.testing.assert_allclose(f(pts), ref(pts[:, ::-1]), rtol=0, atol=1e-10)
     nodes = np.column_stack([np.tile(xs, shape[0]), np.repeat(ys, shape[1])])
     np.testing.assert_array_equal(f(nodes), values.ravel())
+
+
+def test_every_method_the_schema_accepts_is_registered():
+    """One registry of methods (planner.core.methods) behind the schema's names."""
+    from planner.core.methods import METHODS
+    from planner.scenario import METHODS as NAMES
+
+    assert tuple(METHODS) == NAMES
+    assert [m.circles for m in METHODS.values()] == [False, True, True]

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from planner.core import safe
-from planner.core.agent import AgentConfig, new_agent, step
+from planner.core.agent import AgentConfig, mission, new_agent, step
 from planner.core.gp import IncrementalGP
 from planner.scenario import grid_points, validate
 
@@ -76,7 +76,7 @@ def test_safe_step_keeps_measurements_in_the_plan_and_via_points_in_the_route():
         assert r.route == len(a.route)
         if len(a.route):
             assert a.unsafe is not None
-        pts, is_meas = safe.mission(a)
+        pts, is_meas = mission(a)
         assert len(pts) == len(a.route) + len(a.plan) and is_meas.sum() == len(a.plan)
         assert not is_meas[: len(a.route)].any()
     assert len(a.plan) == 1 and a.gp.n == 29

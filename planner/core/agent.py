@@ -23,7 +23,7 @@ import numpy as np
 
 from planner.core import hotspots
 from planner.core.gp import IncrementalGP
-from planner.core.relocation import relocate
+from planner.core.methods import method_of
 from planner.core.sharing import Measurement, PeerMessage, average, grid_interpolator, in_range
 from planner.scenario import Scenario, default
 
@@ -146,10 +146,7 @@ def new_agent(config: AgentConfig, plan: np.ndarray, home: np.ndarray) -> AgentS
     gp = IncrementalGP(config.test_points, config.alpha, config.beta, config.noise)
     state = AgentState(config=config, gp=gp, plan=np.array(plan, dtype=float),
                        position=np.array(home, dtype=float))
-    if config.method == "safe":
-        from planner.core import safe  # scipy.ndimage and csgraph: loaded only for method safe
-
-        safe.prepare(state)
+    method_of(config.method).prepare(state)
     return state
 
 
@@ -219,7 +216,7 @@ def update_map(state: AgentState) -> None:
     """Eqs. 8 and 9 on the current estimate; circles are reused while the map is unchanged."""
     cfg = state.config
     new_map = hotspots.high_intensity_map(state.mean, cfg.grid_shape, cfg.threshold)
-    if cfg.method == "gp":
+    if not method_of(cfg.method).circles:
         state.binary_map = new_map
         return
     if state.binary_map is None or not np.array_equal(new_map, state.binary_map):
@@ -249,22 +246,20 @@ def step(
     state.peers_met += len(peers)
     update_map(state)
 
-    moved = failed = 0
-    reordered, route = False, 0
-    if cfg.method == "safe":
-        from planner.core import safe
-
-        replan = safe.replan(state)
-        moved, failed = replan.moved, replan.failed
-        reordered, route = replan.reordered, replan.route
-    elif cfg.method == "gpht" and len(state.circles):
-        rng = np.random.default_rng([cfg.seed, cfg.agent, state.step, 3])
-        rel = relocate(state.plan, state.circles, cfg.lo, cfg.hi, rng, cfg.max_tries)
-        moved, failed = int(rel.moved.sum()), rel.failed
-        state.plan = rel.plan
+    r = method_of(cfg.method).replan(state)
+    moved, failed, reordered, route = r.moved, r.failed, r.reordered, r.route
     state.relocations += moved
     state.relocation_failures += failed
     state.step += 1
     changed = moved > 0 or reordered or route > 0
     return StepResult(state.step - 1, m, changed, moved, failed, peers, outbox(state),
                       reordered, route)
+
+
+def mission(state: AgentState) -> tuple[np.ndarray, np.ndarray]:
+    """What a driver uploads: the route's via-points then the plan, and a parallel mask
+    that is True for measurement points (the plan) and False for via-points."""
+    pts = np.vstack([state.route.reshape(-1, 2), state.plan.reshape(-1, 2)])
+    is_measurement = np.concatenate([np.zeros(len(state.route), dtype=bool),
+                                     np.ones(len(state.plan), dtype=bool)])
+    return pts, is_measurement

@@ -53,6 +53,7 @@ from scipy.ndimage import distance_transform_edt
 
 from planner.core import routing
 from planner.core.hotspots import Extent
+from planner.core.methods import Replan
 
 if TYPE_CHECKING:
     from planner.core.agent import AgentState
@@ -103,14 +104,6 @@ def prepare(state: AgentState) -> None:
         state.plan = state.plan[routing.order(state.position, state.plan)]
         state.order_changes += 1
     state.intent = state.plan.copy()
-
-
-@dataclass(frozen=True)
-class Replan:
-    moved: int
-    failed: int
-    reordered: bool
-    route: int
 
 
 def _reorder(state: AgentState) -> bool:
@@ -173,12 +166,3 @@ def replan(state: AgentState, horizon: int = HORIZON, defer: bool = DEFER) -> Re
         state.route = routing.detour(U, cfg.extent, state.position, state.plan[0])
         state.detours += int(len(state.route) > 0)
     return Replan(moved, m.failed, reordered, len(state.route))
-
-
-def mission(state: AgentState) -> tuple[np.ndarray, np.ndarray]:
-    """What a driver uploads: the route's via-points then the plan, and a parallel mask
-    that is True for measurement points (the plan) and False for via-points."""
-    pts = np.vstack([state.route.reshape(-1, 2), state.plan.reshape(-1, 2)])
-    is_measurement = np.concatenate([np.zeros(len(state.route), dtype=bool),
-                                     np.ones(len(state.plan), dtype=bool)])
-    return pts, is_measurement

@@ -30,8 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.core import safe
-from planner.core.agent import AgentConfig, AgentState, new_agent, snapshot, step
+from planner.core.agent import AgentConfig, AgentState, mission, new_agent, snapshot, step
 from planner.core.sharing import Measurement, PeerMessage
 from planner.errors import GphtError
 from planner.flight.peers import PeerLink
@@ -206,7 +205,7 @@ class Planner:
         assert v is not None
         # The route's via-points (method `safe`) come first; they are flown, not measured:
         # a reached via-point is not in the plan, so `on_reached` passes it by.
-        points, _ = safe.mission(self.state)
+        points, _ = mission(self.state)
         window = self.scenario.vehicle["mission_window"]
         if window:
             # A window of the plan, topped up as the vehicle flies it (`watch_progress`):
