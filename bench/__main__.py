@@ -13,7 +13,7 @@ from planner.flight.processes import SINGLE_THREADED
 for _key, _value in SINGLE_THREADED.items():
     os.environ.setdefault(_key, _value)
 
-SECTIONS = ["bench.core_bench", "bench.stub_bench", "bench.replay_bench", "bench.run_bench",
+SECTIONS = ["bench.core_bench", "bench.startup_bench", "bench.stub_bench", "bench.replay_bench", "bench.run_bench",
             "bench.sitl_bench"]
 
 

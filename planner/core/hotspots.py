@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import heapq
 
-import cv2
 import numpy as np
 
 Extent = tuple[float, float, float, float]  # (x_min, x_max, y_min, y_max) of the grid
@@ -178,6 +177,9 @@ def detect_circles(
 
     Returns an array (k, 3) of (x, y, r) in domain units; k = 0 for an empty map.
     """
+    import cv2  # here, not at the top: a planner process starts talking to its vehicle
+    # before it needs OpenCV (40 ms of imports)
+
     B = np.asarray(binary_map, dtype=bool)
     if not B.any():
         return np.zeros((0, 3))
