@@ -13,8 +13,8 @@ from planner.flight.processes import SINGLE_THREADED
 for _key, _value in SINGLE_THREADED.items():
     os.environ.setdefault(_key, _value)
 
-SECTIONS = ["bench.core_bench", "bench.startup_bench", "bench.stub_bench", "bench.replay_bench", "bench.run_bench",
-            "bench.sitl_bench"]
+SECTIONS = ["bench.core_bench", "bench.startup_bench", "bench.stub_bench", "bench.replay_bench",
+            "bench.run_bench", "bench.sitl_bench"]
 
 
 def main() -> int:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from planner.scenario import ScenarioError, homes, initial_plans, load, validate
-from planner.scenario.fields import Grid, Sources, make_field, paper
+from planner.scenario.fields import GridField, Sources, make_field, paper
 
 pytestmark = pytest.mark.unit
 
@@ -74,7 +74,7 @@ def test_grid_field_is_bilinear(tmp_path):
     np.save(tmp_path / "g.npy", values)
     s = validate({"field": {"kind": "grid", "path": str(tmp_path / "g.npy")}})
     f = make_field(s.field)
-    assert isinstance(f, Grid)
+    assert isinstance(f, GridField)
     np.testing.assert_allclose(f(np.array([[0, 0], [1, 0], [0, 1], [0.5, 0.5]])),
                                [0, 1, 2, 1.5])
 
@@ -91,3 +91,20 @@ def test_agent_config_defaults_are_the_schema_defaults(tmp_path):
     bare = AgentConfig(**{k: getattr(cfg, k) for k in AgentConfig.__dataclass_fields__
                           if k != "kappa"})
     assert bare.kappa == cfg.kappa == default("hotspots", "kappa") == 0.75
+
+
+def test_one_grid_on_a_non_square_domain():
+    """The grid's geometry comes from one place (planner.scenario.grid); `side_m` is the
+    longer side of the domain."""
+    from vehicle_io.geodesy import GeoFrame
+
+    s = validate({"scenario": {"name": "tall", "agents": 1, "n_trn": 6, "seed": 2},
+                  "domain": {"x": [0.0, 1.0], "y": [0.0, 2.0], "grid": 21},
+                  "world": {"side_m": 400.0}})
+    g = s.grid
+    assert g.shape == (21, 21) and g.extent == (0.0, 1.0, 0.0, 2.0)
+    pts = g.points()
+    assert pts[0].tolist() == [0.0, 0.0] and pts[-1].tolist() == [1.0, 2.0]
+    assert pts[1, 1] == 0.0 and pts[21, 1] == 0.1  # x fastest, y down the rows
+    np.testing.assert_array_equal(pts, s.test_points())
+    assert GeoFrame.from_scenario(s).metres_per_unit == 200.0

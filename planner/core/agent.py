@@ -26,6 +26,7 @@ from planner.core.gp import IncrementalGP
 from planner.core.methods import method_of
 from planner.core.sharing import Measurement, PeerMessage, average, grid_interpolator, in_range
 from planner.scenario import Scenario, default
+from planner.scenario.grid import Extent
 
 
 @dataclass(frozen=True)
@@ -37,7 +38,7 @@ class AgentConfig:
     seed: int
     test_points: np.ndarray
     grid_shape: tuple[int, int]
-    extent: hotspots.Extent
+    extent: Extent
     alpha: float
     beta: float
     noise: float
@@ -53,11 +54,10 @@ class AgentConfig:
 
     @classmethod
     def from_scenario(cls, s: Scenario, agent: int, method: str | None = None) -> AgentConfig:
-        n = s.domain["grid"]
-        (x0, x1), (y0, y1) = s.domain["x"], s.domain["y"]
+        grid = s.grid
         return cls(
             agent=agent, method=method or s.scenario["method"], seed=s.scenario["seed"],
-            test_points=s.test_points(), grid_shape=(n, n), extent=(x0, x1, y0, y1),
+            test_points=grid.points(), grid_shape=grid.shape, extent=grid.extent,
             alpha=s.gp["alpha"], beta=s.gp["beta"], noise=s.gp["noise"],
             threshold=s.hotspots["threshold"], r_min=s.hotspots["r_min"],
             r_max=s.hotspots["r_max"], sensitivity=s.hotspots["sensitivity"],

@@ -38,7 +38,8 @@ import heapq
 
 import numpy as np
 
-Extent = tuple[float, float, float, float]  # (x_min, x_max, y_min, y_max) of the grid
+from planner.scenario.grid import Extent
+
 MAX_DETECT_SIDE = 160
 
 

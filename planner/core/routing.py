@@ -27,7 +27,8 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-Extent = tuple[float, float, float, float]
+from planner.scenario.grid import Extent
+
 ROUTE_SIDE = 64
 DETOUR_WEIGHT = 20.0  # extra cost per unit length inside the mask, in units of length
 

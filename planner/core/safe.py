@@ -52,8 +52,8 @@ import numpy as np
 from scipy.ndimage import distance_transform_edt
 
 from planner.core import routing
-from planner.core.hotspots import Extent
 from planner.core.methods import Replan
+from planner.scenario.grid import Extent
 
 if TYPE_CHECKING:
     from planner.core.agent import AgentState

@@ -51,7 +51,7 @@ def simulate(
         recorder = FleetRecorder(
             rerun, name=s.scenario["name"], method=method, seed=s.scenario["seed"],
             states=agents, truth=truth, speed_m_s=s.vehicle["speed_m_s"],
-            metres_per_unit=s.world["side_m"] / (s.domain["x"][1] - s.domain["x"][0]),
+            metres_per_unit=GeoFrame.from_scenario(s).metres_per_unit,
             field=g)
     paths: list[list[np.ndarray]] = [[a.position.copy()] for a in agents]
     inbox: list = []

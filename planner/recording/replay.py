@@ -39,6 +39,7 @@ from planner.recording.rerun_log import (
     from_image,
     recording_files,
 )
+from planner.scenario.grid import Grid
 
 TOLERANCE = 1e-9  # files of older versions logged the float64 image, not a digest
 TESTED_RERUN = ((0, 46), (0, 47))  # [from, to) (major, minor) releases
@@ -265,14 +266,6 @@ class Replay:
     has_truth: bool
 
 
-def test_points(grid_shape: tuple[int, int], extent: tuple[float, ...]) -> np.ndarray:
-    """The test grid as `planner.scenario.grid_points` builds it (bit for bit)."""
-    ny, nx = grid_shape
-    gx, gy = np.meshgrid(np.linspace(extent[0], extent[1], nx),
-                         np.linspace(extent[2], extent[3], ny))
-    return np.column_stack([gx.ravel(), gy.ravel()])
-
-
 def _rebase(row: dict[str, np.ndarray], added: list[tuple[float, float, float]]) -> int:
     """How many of a rebase row's restated measurements replay already has; raises if
     they are not the ones it conditioned on, in that order."""
@@ -291,7 +284,7 @@ def _replay_agent(a: AgentLog, upto: int, truth: np.ndarray, threshold: float,
     extent = tuple(float(v) for v in c["extent"])
     # The planner's default capacity, so that the factor grows at the same sizes: the
     # BLAS calls then see the same memory layout and give the same bits.
-    gp = IncrementalGP(test_points(grid_shape, extent), c["alpha"], c["beta"], c["noise"])
+    gp = IncrementalGP(Grid.of(grid_shape, extent).points(), c["alpha"], c["beta"], c["noise"])
     rmse, l2 = [], []
     own: dict[int, tuple[float, float, float]] = {}  # seq -> (x, y, value)
     added: list[tuple[float, float, float]] = []

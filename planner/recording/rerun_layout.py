@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-Extent = tuple[float, float, float, float]
+from planner.scenario.grid import Extent
 
 COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
           (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]

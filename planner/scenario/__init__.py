@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from planner.scenario.fields import FIELD_KINDS
+from planner.scenario.grid import Grid
 
 METHODS = ("gp", "gpht", "safe")
 SHARING_MODES = ("none", "average", "data")
@@ -200,9 +201,14 @@ class Scenario:
     def base_dir(self) -> Path | None:
         return self.path.parent if self.path else None
 
+    @property
+    def grid(self) -> Grid:
+        """The test grid over the domain (`planner.scenario.grid`)."""
+        return Grid.square(self.domain["x"], self.domain["y"], self.domain["grid"])
+
     def test_points(self) -> np.ndarray:
         """The n x n test grid X_test, row-major with y as rows (image layout)."""
-        return grid_points(self.domain["x"], self.domain["y"], self.domain["grid"])
+        return self.grid.points()
 
     def with_overrides(self, **tables: dict[str, Any]) -> Scenario:
         """A copy with some keys replaced, e.g. `with_overrides(scenario={"seed": 3})`."""
@@ -218,10 +224,8 @@ def default(table: str, key: str) -> Any:
 
 
 def grid_points(x_range: tuple[float, float], y_range: tuple[float, float], n: int) -> np.ndarray:
-    xs = np.linspace(*x_range, n)
-    ys = np.linspace(*y_range, n)
-    gx, gy = np.meshgrid(xs, ys)
-    return np.column_stack([gx.ravel(), gy.ravel()])
+    """The n x n test points over a domain (`Grid.points`)."""
+    return Grid.square(x_range, y_range, n).points()
 
 
 def validate(raw: dict[str, Any], path: Path | None = None) -> Scenario:
@@ -310,8 +314,7 @@ def homes(s: Scenario) -> np.ndarray:
     if s.world["homes"] is not None:
         return np.asarray(s.world["homes"][:n], dtype=float)
     rng = np.random.default_rng([s.scenario["seed"], 1])
-    lo = np.array([s.domain["x"][0], s.domain["y"][0]])
-    hi = np.array([s.domain["x"][1], s.domain["y"][1]])
+    lo, hi = s.grid.lo, s.grid.hi
     return lo + rng.random((n, 2)) * (hi - lo)
 
 
@@ -319,6 +322,5 @@ def initial_plans(s: Scenario) -> np.ndarray:
     """Each agent's initial random measurement locations X_trn^i, shape (N, n_trn, 2)."""
     n, m = s.scenario["agents"], s.scenario["n_trn"]
     rng = np.random.default_rng([s.scenario["seed"], 2])
-    lo = np.array([s.domain["x"][0], s.domain["y"][0]])
-    hi = np.array([s.domain["x"][1], s.domain["y"][1]])
+    lo, hi = s.grid.lo, s.grid.hi
     return lo + rng.random((n, m, 2)) * (hi - lo)

@@ -42,7 +42,7 @@ class Sources:
 
 
 @dataclass(frozen=True)
-class Grid:
+class GridField:
     """Values from a 2-D array spanning the domain, bilinear between cells.
 
     values[i, j] is the field at x = xs[j], y = ys[i] (row = y, as an image)."""
@@ -87,5 +87,5 @@ def make_field(
         if base_dir is not None and not path.is_absolute():
             path = base_dir / path
         values = np.load(path)
-        return Grid(np.asarray(values, dtype=float), x_range, y_range)
+        return GridField(np.asarray(values, dtype=float), x_range, y_range)
     raise ValueError(f"unknown field kind {kind!r}")
