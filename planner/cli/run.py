@@ -325,8 +325,6 @@ def score(s: Scenario, out: Path) -> tuple[RunRecord, list[dict[str, float]], li
         try:
             cfg = AgentConfig.from_scenario(s, i)
             state, rmse, l2 = errors_per_step(cfg, store, plans0[i - 1], homes0[i - 1], truth)
-            relocations = sum(int(r.split()[1]) for _, _, r, _ in store.plans()
-                              if r.startswith("relocated"))
             uploads = [u for u in store.uploads() if u["outcome"] == "accepted"]
             lat = [u["latency_ms"] for u in uploads if u["latency_ms"] is not None]
             latencies.extend(lat)
@@ -343,7 +341,7 @@ def score(s: Scenario, out: Path) -> tuple[RunRecord, list[dict[str, float]], li
             agent=i, initial_plan=plans0[i - 1], executed=executed, values=values,
             rmse=np.array(rmse), l2=np.array(l2), mean=state.mean.copy(),
             var=state.var.copy(), circles=state.circles,
-            relocations=relocations,
+            relocations=state.relocations,
         )
         records.append(rec)
         count, intensity = metrics.inside(values, cfg.threshold)
