@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -51,17 +52,22 @@ class Grid:
     x_range: tuple[float, float]
     y_range: tuple[float, float]
 
-    def __call__(self, points: np.ndarray) -> np.ndarray:
+    @cached_property
+    def _interp(self):
         from scipy.interpolate import RegularGridInterpolator  # costly import: grid fields only
 
         ny, nx = self.values.shape
         xs = np.linspace(*self.x_range, nx)
         ys = np.linspace(*self.y_range, ny)
-        interp = RegularGridInterpolator(
+        return RegularGridInterpolator(
             (ys, xs), self.values, method="linear", bounds_error=False, fill_value=None
         )
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
         p = np.asarray(points, dtype=float)
-        return interp(np.stack([p[..., 1], p[..., 0]], axis=-1))
+        # The interpolator turns a single point (2,) into (1,): give back shape (...)
+        # as every field does, so a single reading is a 0-d value.
+        return self._interp(np.stack([p[..., 1], p[..., 0]], axis=-1)).reshape(p.shape[:-1])
 
 
 def make_field(

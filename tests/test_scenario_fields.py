@@ -75,3 +75,5 @@ def test_grid_field_is_bilinear(tmp_path):
     assert isinstance(f, Grid)
     np.testing.assert_allclose(f(np.array([[0, 0], [1, 0], [0, 1], [0.5, 0.5]])),
                                [0, 1, 2, 1.5])
+    # One point gives one value of shape (), as every field kind does (a sensor reading).
+    assert f(np.array([0.5, 0.5])).shape == () and f(np.zeros((3, 4, 2))).shape == (3, 4)
