@@ -19,11 +19,12 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from planner import sweep
-from planner.errors import GphtError
+from planner.errors import GphtError, InputError
 from planner.record import RunRecord
 from planner.rerun_log import add_rerun_flags, finish_recording, sim_target
-from planner.scenario import METHODS, Scenario, load
+from planner.scenario import METHODS, Scenario, load, validate
 from planner.simulate import simulate
+from sim_stub.families import FAMILIES, generate
 
 SUMMARY_KEYS = ("rmse", "l2_error", "inside_count", "inside_intensity")
 PATH_KEYS = ("path_exposure", "time_above_s", "distance")  # planner.exposure, team totals
@@ -48,6 +49,13 @@ def add_parser(sub) -> None:
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run the jobs on the Dask cluster whose scheduler is at ADDRESS "
                         "(tcp://host:8786) instead of local processes")
+    p.add_argument("--family", metavar="NAME",
+                   help="run on generated fields of this family instead of the scenario's "
+                        f"field ({', '.join(FAMILIES)}); reports the median and the 10th "
+                        "and 90th percentiles across fields (no figures)")
+    p.add_argument("--fields", type=int, default=30, help="with --family: how many fields")
+    p.add_argument("--family-seed", type=int, default=0,
+                   help="with --family: which fields of the family (another seed, other fields)")
     p.set_defaults(func=cmd_compare)
 
 
@@ -98,11 +106,18 @@ def _run_one(job: tuple[Scenario, int, str]) -> RunRecord:
     return simulate(s.with_overrides(scenario={"seed": seed}), method)
 
 
-def summarise(by_method: dict[str, list[RunRecord]]) -> dict[str, dict[str, float]]:
-    """Means over seeds of the team figures, per method, as summary.json holds them."""
+def _run_team(job: tuple[Scenario, int, str]) -> dict[str, float]:
+    """A job's team figures alone: a family sweep keeps no estimates or paths."""
+    return _run_one(job).team()
+
+
+def summarise(by_method: dict[str, list[RunRecord]] | dict[str, list[dict[str, float]]]
+              ) -> dict[str, dict[str, float]]:
+    """Means over seeds of the team figures (of records, or the figures themselves), per
+    method, as summary.json holds them."""
     out = {}
     for method, recs in by_method.items():
-        teams = [r.team() for r in recs]
+        teams = [r if isinstance(r, dict) else r.team() for r in recs]
         keys = [k for k in teams[0] if k in SUMMARY_KEYS] + [
             k for k in teams[0] if k not in SUMMARY_KEYS]
         out[method] = {k: float(np.mean([t[k] for t in teams])) for k in keys}
@@ -126,21 +141,18 @@ def _compare_one(args, config, s, out: Path) -> None:
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     for m in methods:
         if m not in METHODS:
-            raise GphtError(f"--methods: unknown method {m!r} (expected {', '.join(METHODS)})")
+            raise InputError(f"--methods: unknown method {m!r} (expected {', '.join(METHODS)})")
     if args.seeds < 1:
-        raise GphtError(f"--seeds: must be >= 1, got {args.seeds}")
+        raise InputError(f"--seeds: must be >= 1, got {args.seeds}")
+    family = getattr(args, "family", None)
+    if family is not None:
+        _compare_family(args, s, family, methods, out)
+        return
     seed0 = s.scenario["seed"]
-    # The scenario itself travels with each job, so a cluster's workers need no copy of
-    # the file; each result is kept in out/jobs as it arrives (planner.sweep).
     jobs = [(s, seed0 + k, m) for k in range(args.seeds) for m in methods]
+    results = _sweep(args, f"compare {s.scenario['name']}", jobs,
+                     [f"{m}-seed{seed}" for _, seed, m in jobs], out)
     by_method: dict[str, list[RunRecord]] = {m: [] for m in methods}
-    with Progress(TextColumn(f"compare {s.scenario['name']}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), transient=True) as bar:
-        task = bar.add_task("runs", total=len(jobs))
-        names = [f"{m}-seed{seed}" for _, seed, m in jobs]
-        results = sweep.run(_run_one, jobs, out / "jobs", names=names, workers=args.jobs,
-                            scheduler=getattr(args, "scheduler", None),
-                            on_result=lambda: bar.advance(task))
     for (_, _, m), rec in zip(jobs, results, strict=True):
         by_method[m].append(rec)
 
@@ -175,6 +187,100 @@ def _compare_one(args, config, s, out: Path) -> None:
                      for k in ("inside_count", "path_exposure", "rmse") if k in base]
             console.print(f"{m} vs {base_name}: " + ", ".join(parts))
     console.print(f"wrote {out / 'summary.json'} and {len(paths)} figures in {out}")
+
+
+def _sweep(args, label: str, jobs: list[tuple[Scenario, int, str]], names: list[str],
+           out: Path, fn=_run_one) -> list:
+    """Every job's record, with a progress bar; each is kept in out/jobs as it arrives."""
+    # The scenario itself travels with each job, so a cluster's workers need no copy of
+    # the file (planner.sweep).
+    with Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), transient=True) as bar:
+        task = bar.add_task("runs", total=len(jobs))
+        return sweep.run(fn, jobs, out / "jobs", names=names, workers=args.jobs,
+                         scheduler=getattr(args, "scheduler", None),
+                         on_result=lambda: bar.advance(task))
+
+
+def family_scenario(s: Scenario, family: str, index: int, family_seed: int = 0) -> Scenario:
+    """`s` with its field replaced by field `index` of `family` (sim_stub.families)."""
+    spec = {"kind": "family", "family": family, "index": index, "family_seed": family_seed}
+    return validate({**s.raw, "field": spec}, s.path)
+
+
+def spread(values: list[float]) -> dict[str, float]:
+    """Median and 10th and 90th percentiles, over the finite values only."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if not len(v):
+        return {"median": float("nan"), "p10": float("nan"), "p90": float("nan"), "n": 0}
+    p10, med, p90 = np.percentile(v, [10, 50, 90])
+    return {"median": float(med), "p10": float(p10), "p90": float(p90), "n": len(v)}
+
+
+def _compare_family(args, s: Scenario, family: str, methods: list[str], out: Path) -> None:
+    if family not in FAMILIES:
+        raise InputError(f"--family: unknown family {family!r} (expected one of "
+                         f"{', '.join(FAMILIES)})")
+    if args.fields < 1:
+        raise InputError(f"--fields: must be >= 1, got {args.fields}")
+    fields = [family_scenario(s, family, k, args.family_seed) for k in range(args.fields)]
+    seed0 = s.scenario["seed"]
+    jobs = [(f, seed0 + j, m) for f in fields for j in range(args.seeds) for m in methods]
+    names = [f"{m}-field{f.field['index']}-seed{seed}" for f, seed, m in jobs]
+    results = iter(_sweep(args, f"compare {family} x {args.fields}", jobs, names, out,
+                          fn=_run_team))
+    # Means over seeds on each field, then their spread across fields.
+    per_field = []
+    for f in fields:
+        by_method = {m: [] for m in methods}
+        for _ in range(args.seeds):
+            for m in methods:
+                by_method[m].append(next(results))
+        g = generate(family, f.field["index"], s.domain["x"], s.domain["y"], args.family_seed)
+        per_field.append({"index": f.field["index"], "family": g.family,
+                          "length_scale": g.length_scale, **summarise(by_method)})
+    keys = [k for k in per_field[0][methods[0]] if k != "seeds"]
+    across = {m: {k: spread([p[m][k] for p in per_field]) for k in keys} for m in methods}
+    changes = {}
+    for base in ("gp", "gpht"):
+        for m in methods:
+            if base in methods and m not in ("gp", base):
+                changes[f"{m} vs {base}"] = {
+                    k: spread([_ratio(p[m][k], p[base][k]) for p in per_field])
+                    for k in ("inside_count", "path_exposure", "rmse") if k in keys}
+    out.mkdir(parents=True, exist_ok=True)
+    summary = {"family": family, "family_seed": args.family_seed, "fields": args.fields,
+               "seeds": args.seeds, "methods": across, "changes": changes,
+               "per_field": per_field}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+
+    console = Console()
+    if not console.is_terminal:
+        console = Console(width=200)
+    table = Table(title=f"{s.scenario['name']} on {args.fields} {family} fields, "
+                        f"{args.seeds} seeds each: median [10th, 90th percentile] across fields")
+    table.add_column("method")
+    shown = [k for k in (*SUMMARY_KEYS, "relocations", *PATH_KEYS) if k in keys]
+    for k in shown:
+        table.add_column(k, justify="right")
+    for m in methods:
+        table.add_row(m, *(_fmt_spread(across[m][k]) for k in shown))
+    console.print(table)
+    for name, per_key in changes.items():
+        parts = [f"{k} {100 * v['median']:+.1f}% [{100 * v['p10']:+.1f}, "
+                 f"{100 * v['p90']:+.1f}] ({v['n']} fields)" for k, v in per_key.items()]
+        console.print(f"{name}, median change per field: " + ", ".join(parts))
+    console.print(f"wrote {out / 'summary.json'}")
+
+
+def _fmt_spread(v: dict[str, float]) -> str:
+    return f"{v['median']:.4g} [{v['p10']:.3g}, {v['p90']:.3g}]"
+
+
+def _ratio(new: float, old: float) -> float:
+    """new / old - 1, undefined (NaN) where old is 0."""
+    return new / old - 1 if old else float("nan")
 
 
 def _change(new: float | None, old: float | None) -> str:

@@ -7,3 +7,9 @@ class GphtError(Exception):
     """An error the user can fix (bad input, unreachable vehicle, rejected mission)."""
 
     status = 1
+
+
+class InputError(GphtError):
+    """Bad command-line input: one line and exit status 2, as for a bad scenario."""
+
+    status = 2

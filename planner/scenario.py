@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from sim_stub.families import FAMILIES
 from sim_stub.fields import FIELD_KINDS
 
 METHODS = ("gp", "gpht", "safe")
@@ -139,6 +140,10 @@ SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
         "background": (_num(), 0.0),
         "path": (_str, None),
         "bounds": (_pair(_num()), None),
+        # kind = "family": field `index` of a family of random fields (sim_stub.families)
+        "family": (_choice(FAMILIES), None),
+        "index": (_int(0), 0),
+        "family_seed": (_int(0), 0),
     },
     "gp": {
         "alpha": (_num(0, strict_lo=True), 1.0),
@@ -248,6 +253,8 @@ def validate(raw: dict[str, Any], path: Path | None = None) -> Scenario:
         raise ScenarioError(f"hotspots.r_min: must be <= r_max ({h['r_max']}), got {h['r_min']}")
     if f["kind"] == "sources" and f["sources"] is None:
         raise ScenarioError("field.sources: required when field.kind = 'sources'")
+    if f["kind"] == "family" and f["family"] is None:
+        raise ScenarioError("field.family: required when field.kind = 'family'")
     if f["kind"] == "grid":
         if f["path"] is None:
             raise ScenarioError("field.path: required when field.kind = 'grid'")

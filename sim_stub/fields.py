@@ -2,7 +2,8 @@
 
 Every field is a callable taking points of shape (..., 2) in domain units and returning
 values of shape (...). Select one by name and parameters with `make_field(spec)`, where
-`spec` is the `[field]` table of a scenario file.
+`spec` is the `[field]` table of a scenario file. Kind `family` is one field of a
+family of random fields (`sim_stub.families`), drawn again from its name and index.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from typing import Any
 import numpy as np
 
 Field = Callable[[np.ndarray], np.ndarray]
-FIELD_KINDS = ("paper", "sources", "grid")
+FIELD_KINDS = ("paper", "sources", "grid", "family")
 
 
 def paper(points: np.ndarray) -> np.ndarray:
@@ -94,4 +95,9 @@ def make_field(
             path = base_dir / path
         values = np.load(path)
         return Grid(np.asarray(values, dtype=float), x_range, y_range)
+    if kind == "family":
+        from sim_stub.families import generate
+
+        return generate(spec["family"], spec["index"], x_range, y_range,
+                        spec["family_seed"]).field
     raise ValueError(f"unknown field kind {kind!r}")
