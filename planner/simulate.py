@@ -1,5 +1,7 @@
 """The offline multi-agent experiment of section V: every agent flies straight to each
-planned point and reads the true field there exactly (Assumption 4). Method `safe`
+planned point and reads the true field there, exactly (Assumption 4) or with Gaussian
+noise of sd `vehicle.sensor_noise`, as the stub's sensor does. Errors and inside counts
+are always scored against the true field, never the readings. Method `safe`
 flies through the via-points of its routed leg first (`AgentState.route`); the flown
 path of every agent is kept, and its exposure (`planner.exposure`) recorded.
 
@@ -53,6 +55,10 @@ def simulate(
             states=agents, truth=truth, speed_m_s=s.vehicle["speed_m_s"],
             metres_per_unit=s.world["side_m"] / (s.domain["x"][1] - s.domain["x"][0]),
             field=g)
+    noise_sd = s.vehicle["sensor_noise"]
+    # One stream per agent, drawn in step order: every method sees the same noise at
+    # its k-th reading, so methods are compared on the same sensor.
+    noise = [np.random.default_rng([s.scenario["seed"], i + 1, 5]) for i in range(n_agents)]
     paths: list[list[np.ndarray]] = [[a.position.copy()] for a in agents]
     inbox: list = []
     for t in range(n_trn):
@@ -62,7 +68,8 @@ def simulate(
             leg_start = len(paths[i]) - 1
             paths[i].extend([*a.route, point])
             value = float(g(point))
-            result = step(a, point, value, inbox)
+            reading = value + noise_sd * noise[i].standard_normal() if noise_sd else value
+            result = step(a, point, reading, inbox)
             outbox.append(result.outbox)
             values[i, t] = value
             rmse[i, t] = metrics.rmse(truth, a.mean)
