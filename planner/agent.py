@@ -3,9 +3,11 @@
 `AgentState` is everything an agent knows; `step(state, point, value, inbox)` takes one
 measurement (and whatever peers sent since the last step), and runs the rest of the
 loop body: GP update, high-intensity map (eq. 8), circles (eq. 9), relocation of the
-remaining plan (III-C), sharing (III-D). Method `safe` replaces the relocation by
-`planner.safe.replan` (unsafe set by the GP's upper bound, nearest-safe moves, a short
-visiting order and a routed next leg in `state.route`; see that module). The offline
+remaining plan (III-C), sharing (III-D). With `learn = "ml2"` the GP's hyperparameters
+are fitted again every `refit_every` measurements, after sharing (`planner.learn`).
+Method `safe` replaces the relocation by `planner.safe.replan` (unsafe set by the GP's
+upper bound, nearest-safe moves, a short visiting order and a routed next leg in
+`state.route`; see that module). The offline
 simulator (`planner.simulate`) and the MAVLink planner process call this same function.
 
 The step does no I/O, reads no clock and draws randomness only from the scenario seed,
@@ -48,6 +50,13 @@ class AgentConfig:
     sharing: str
     R_c: float
     kappa: float = 2.0  # `safe`: the unsafe set is mu + kappa sigma > threshold
+    # Learned hyperparameters (planner.learn): "none" keeps alpha, beta, noise fixed.
+    learn: str = "none"
+    refit_every: int = 20
+    restarts: int = 4
+    alpha_bounds: tuple[float, float] = (0.01, 100.0)
+    beta_bounds: tuple[float, float] = (0.01, 1.0)
+    noise_bounds: tuple[float, float] = (1e-6, 10.0)
 
     @classmethod
     def from_scenario(cls, s: Scenario, agent: int, method: str | None = None) -> AgentConfig:
@@ -60,7 +69,9 @@ class AgentConfig:
             threshold=s.hotspots["threshold"], r_min=s.hotspots["r_min"],
             r_max=s.hotspots["r_max"], sensitivity=s.hotspots["sensitivity"],
             max_tries=s.hotspots["max_tries"], sharing=s.sharing["mode"], R_c=s.sharing["R_c"],
-            kappa=s.hotspots["kappa"],
+            kappa=s.hotspots["kappa"], learn=s.gp["learn"], refit_every=s.gp["refit_every"],
+            restarts=s.gp["restarts"], alpha_bounds=s.gp["alpha_bounds"],
+            beta_bounds=s.gp["beta_bounds"], noise_bounds=s.gp["noise_bounds"],
         )
 
     @property
@@ -101,6 +112,7 @@ class AgentState:
     deferred_once: set[tuple[float, float]] = field(default_factory=set)
     prior_grid: np.ndarray | None = None  # `average` mode: the kept fused mean (the GP prior)
     prior_version: int = 0
+    hypers: list = field(default_factory=list)  # `ml2`: each refit (planner.learn.Refit)
 
     @property
     def mean(self) -> np.ndarray:
@@ -218,6 +230,10 @@ def step(
 
     peers = tuple(sorted({msg.sender for msg in inbox if _apply_peer(state, msg)}))
     state.peers_met += len(peers)
+    if cfg.learn == "ml2":
+        from planner.learn import maybe_refit  # scipy.optimize: loaded only when learning
+
+        maybe_refit(state)
     update_map(state)
 
     moved = failed = 0

@@ -411,6 +411,7 @@ class Planner:
         st = self.state
         known_before = set(st.known)
         prior_before = st.prior_version
+        refits_before = len(st.hypers)
         inbox, self.inbox = self.inbox, []
         result = step(st, np.array([m.x, m.y]), m.value, inbox)
         for key, pm in st.known.items():  # peers' measurements, in conditioning order
@@ -418,6 +419,10 @@ class Planner:
                 self.store.add_measurement(pm, result.step)
         if st.prior_version != prior_before:
             self.store.add_prior(st.prior_grid, result.step)
+        for refit in st.hypers[refits_before:]:
+            self.store.add_hyper(refit)
+            self.event("refit", f"alpha {refit.alpha:.4g}, beta {refit.beta:.4g}, "
+                                f"noise {refit.noise:.3g} from {refit.n} measurements")
         if result.peers:
             self.event("peers", f"met {', '.join(map(str, result.peers))}")
         if result.reordered:

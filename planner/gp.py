@@ -4,7 +4,8 @@ The kernel is the paper's squared exponential (eq. 2),
 
     k(x, x') = alpha^2 exp(-||x - x'||^2 / (2 beta^2)),
 
-with fixed hyperparameters: alpha scales the output (its square is the prior variance),
+with hyperparameters fixed between refits (`refit`, for learned values;
+`planner.learn`): alpha scales the output (its square is the prior variance),
 beta is the length scale. With measurements (X, y) and noise variance sigma_n^2 the
 posterior over the fixed test points X* is (eqs. 6, 7)
 
@@ -146,22 +147,39 @@ class IncrementalGP:
         capacity: int = 128,
     ) -> None:
         self.test_points = np.ascontiguousarray(test_points, dtype=float)
+        self._axes = grid_axes(self.test_points)
+        self._prior: Callable[[np.ndarray], np.ndarray] | None = None
+        self._prior_test = np.zeros(len(self.test_points))
+        self._reset(alpha, beta, noise, capacity)
+
+    def _reset(self, alpha: float, beta: float, noise: float, capacity: int) -> None:
+        """No measurements, these hyperparameters; the prior mean is kept."""
         self.alpha, self.beta, self.noise = float(alpha), float(beta), float(noise)
         self.min_pivot = max(self.noise, 1e-10 * self.alpha**2)
-        n_test = len(self.test_points)
         self._X = np.empty((capacity, 2))
         self._y = np.empty(capacity)
         self._Li = np.zeros((capacity, capacity))  # L^-1, lower triangular
         self._z = np.empty(capacity)
-        axes = grid_axes(self.test_points)
         self._rows: _GridRows | _DenseRows = (
-            _GridRows(*axes, self.alpha, self.beta, capacity) if axes is not None
+            _GridRows(*self._axes, self.alpha, self.beta, capacity) if self._axes is not None
             else _DenseRows(self.test_points, self.alpha, self.beta, capacity))
         self._n = 0
-        self._prior: Callable[[np.ndarray], np.ndarray] | None = None
-        self._prior_test = np.zeros(n_test)
-        self.mean = np.zeros(n_test)
-        self.var = np.full(n_test, self.alpha**2)
+        self.mean = self._prior_test.copy()
+        self.var = np.full(len(self.test_points), self.alpha**2)
+
+    def refit(self, alpha: float, beta: float, noise: float) -> None:
+        """New hyperparameters (a learned fit): the factor is rebuilt once, from every
+        measurement in its conditioning order, in O(n^3 + n^2 n_test); later `add`s are
+        incremental again. Rebuilding by the same `add`s gives the bits a GP made with
+        these values from the start would have, so a replay or restore that refits at
+        the same point agrees exactly."""
+        X, y = self.X.copy(), self.y.copy()
+        self._reset(alpha, beta, noise, len(self._X))
+        self.add_many(X, y)
+
+    def residuals(self) -> np.ndarray:
+        """y - m(X): the measurements less the prior mean at them (what the kernel models)."""
+        return self.y - (self._prior(self.X) if self._prior and self._n else 0.0)
 
     @property
     def n(self) -> int:

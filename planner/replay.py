@@ -315,6 +315,9 @@ def _replay_agent(a: AgentLog, upto: int, truth: np.ndarray, threshold: float,
                                           np.array_equal(new_prior, prior)):
             prior = new_prior
             gp.set_prior_mean(grid_interpolator(prior, grid_shape, extent))
+        hyper = row.get("hyper")
+        if hyper is not None and tuple(map(float, hyper)) != (gp.alpha, gp.beta, gp.noise):
+            gp.refit(*map(float, hyper))  # a learned refit, after the step's priors
         checked += 1
         digest = row.get("digest")
         logged = a.estimate(k)

@@ -481,6 +481,9 @@ class AgentLogger(_Logger):
             "relocation_failures": np.array([state.relocation_failures], np.int64),
             "peers_met": np.array([state.peers_met], np.int64),
             "digest": estimate_digest(gp.mean),
+            # The GP's hyperparameters after the step: learned ones change at a refit,
+            # which replay then makes as well.
+            "hyper": np.array([gp.alpha, gp.beta, gp.noise], np.float64),
         }
         prior = self._prior_change(state)
         if rebase:

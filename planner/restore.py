@@ -1,7 +1,8 @@
 """Rebuild an agent from its durable record (the planner's SQLite store).
 
 The GP is exact and deterministic, so conditioning the stored measurements again in
-their stored order (and re-applying each stored prior at the point it was set) gives
+their stored order (and re-applying each stored prior and each refit of the
+hyperparameters at the point it was made) gives
 back the same estimate. A restarted planner resumes from it, and `gpht run` uses it to
 recover the estimate after every step for the error-per-step figures.
 """
@@ -12,6 +13,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from planner import learn
 from planner.agent import AgentConfig, AgentState, condition, new_agent, set_prior, update_map
 from planner.store import Store
 
@@ -28,7 +30,8 @@ def rebuild(
     state = new_agent(config, initial_plan, home)
     stored = store.measurements()
     priors = store.priors()
-    next_prior = 0
+    hypers = store.hypers()
+    next_prior = next_hyper = 0
     current_step = None
     for i, sm in enumerate(stored):
         if current_step is not None and sm.step != current_step and on_step:
@@ -42,6 +45,11 @@ def rebuild(
         while next_prior < len(priors) and priors[next_prior][0] == i + 1:
             set_prior(state, priors[next_prior][2])
             next_prior += 1
+        # A refit comes after the step's priors, as in `planner.agent.step`; the stored
+        # values are applied, not fitted again, so the restarted GP is the same.
+        while next_hyper < len(hypers) and hypers[next_hyper][0] == i + 1:
+            learn.apply(state, hypers[next_hyper][1])
+            next_hyper += 1
     if current_step is not None and on_step:
         on_step(current_step, state)
     state.step = len(state.own)

@@ -22,6 +22,7 @@ from sim_stub.fields import FIELD_KINDS
 
 METHODS = ("gp", "gpht", "safe")
 SHARING_MODES = ("none", "average", "data")
+LEARN_MODES = ("none", "ml2")
 
 
 class ScenarioError(ValueError):
@@ -149,6 +150,15 @@ SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
         "alpha": (_num(0, strict_lo=True), 1.0),
         "beta": (_num(0, strict_lo=True), 0.1),
         "noise": (_num(0), 1e-6),
+        # "ml2": alpha, beta and noise fitted by maximum marginal likelihood every
+        # refit_every measurements, within the bounds (planner.learn); beta_bounds
+        # defaults to [0.01, 1] of the domain's side.
+        "learn": (_choice(LEARN_MODES), "none"),
+        "refit_every": (_int(1, 1_000_000), 20),
+        "restarts": (_int(0, 50), 4),
+        "alpha_bounds": (_pair(_num(0, strict_lo=True)), (0.01, 100.0)),
+        "beta_bounds": (_pair(_num(0, strict_lo=True)), None),
+        "noise_bounds": (_pair(_num(0, strict_lo=True)), (1e-6, 10.0)),
     },
     "hotspots": {
         "threshold": (_num(), 1.0),
@@ -249,6 +259,15 @@ def validate(raw: dict[str, Any], path: Path | None = None) -> Scenario:
         lo, hi = d[axis]
         if not hi > lo:
             raise ScenarioError(f"domain.{axis}: zero-area domain, need lo < hi, got [{lo}, {hi}]")
+    gp = tables["gp"]
+    if gp["beta_bounds"] is None:
+        side = min(d["x"][1] - d["x"][0], d["y"][1] - d["y"][0])
+        gp["beta_bounds"] = (0.01 * side, side)
+    for name in ("alpha", "beta", "noise"):
+        lo, hi = gp[f"{name}_bounds"]
+        if not lo <= gp[name] <= hi:
+            raise ScenarioError(f"gp.{name}_bounds: must include gp.{name} ({gp[name]:g}), "
+                                f"got [{lo:g}, {hi:g}]")
     if h["r_min"] > h["r_max"]:
         raise ScenarioError(f"hotspots.r_min: must be <= r_max ({h['r_max']}), got {h['r_min']}")
     if f["kind"] == "sources" and f["sources"] is None:

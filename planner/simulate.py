@@ -91,7 +91,10 @@ def simulate(
             circles=a.circles, relocations=a.relocations,
             extra={"peers_met": a.peers_met, "relocation_failures": a.relocation_failures,
                    **exp[i].as_dict(), "order_changes": a.order_changes,
-                   "detours": a.detours},
+                   "detours": a.detours,
+                   # learned hyperparameters, as the last refit left them
+                   **({"alpha": a.gp.alpha, "beta": a.gp.beta, "noise": a.gp.noise,
+                       "refits": len(a.hypers)} if cfg.learn == "ml2" else {})},
             path=flown[i],
         )
         for i, a in enumerate(agents)

@@ -8,6 +8,8 @@ resume from:
   conditioning order (`ord`), with the agent step it arrived in; a rejected reading
   (NaN, infinite, out of bounds) is kept with a NULL value and never conditioned on;
 * `priors`: in sharing mode `average`, each change of the GP prior mean (a grid);
+* `hypers`: with `learn = "ml2"`, each refit of the GP's hyperparameters (alpha, beta,
+  noise variance), after the measurements it was fitted on;
 * `plans`: each version of the remaining plan (domain points) and why it changed;
 * `uploads`: each mission upload, with its outcome and decision latency;
 * `events`: anything else worth reading later (reconnects, errors, peers met);
@@ -27,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from planner.learn import Refit
 from planner.sharing import Measurement
 
 SCHEMA = """
@@ -38,6 +41,10 @@ CREATE TABLE IF NOT EXISTS measurements (
 CREATE TABLE IF NOT EXISTS priors (
     ord INTEGER PRIMARY KEY, after_measurements INTEGER NOT NULL, step INTEGER NOT NULL,
     grid BLOB NOT NULL, wall REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS hypers (
+    ord INTEGER PRIMARY KEY, after_measurements INTEGER NOT NULL, step INTEGER NOT NULL,
+    n INTEGER NOT NULL, alpha REAL NOT NULL, beta REAL NOT NULL, noise REAL NOT NULL,
+    wall REAL NOT NULL);
 CREATE TABLE IF NOT EXISTS plans (
     version INTEGER PRIMARY KEY, step INTEGER NOT NULL, reason TEXT NOT NULL,
     points TEXT NOT NULL, wall REAL NOT NULL);
@@ -117,6 +124,15 @@ class Store:
                             "VALUES (?, ?, ?, ?)",
                             (n, step, np.asarray(grid, dtype="<f8").tobytes(), time.time()))
 
+    def add_hyper(self, refit: Refit) -> None:
+        """A refit of the hyperparameters, after the measurements stored so far."""
+        n = self.db.execute("SELECT COUNT(*) FROM measurements").fetchone()[0]
+        with self.db:
+            self.db.execute("INSERT INTO hypers (after_measurements, step, n, alpha, beta, "
+                            "noise, wall) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                            (n, refit.step, refit.n, refit.alpha, refit.beta, refit.noise,
+                             time.time()))
+
     def add_plan(self, step: int, reason: str, points: np.ndarray) -> int:
         with self.db:
             cur = self.db.execute(
@@ -152,6 +168,12 @@ class Store:
     def priors(self) -> list[tuple[int, int, np.ndarray]]:
         rows = self.db.execute("SELECT after_measurements, step, grid FROM priors ORDER BY ord")
         return [(n, st, np.frombuffer(g, dtype="<f8").copy()) for n, st, g in rows]
+
+    def hypers(self) -> list[tuple[int, Refit]]:
+        """Each stored refit, with the number of stored measurements it came after."""
+        rows = self.db.execute(
+            "SELECT after_measurements, step, n, alpha, beta, noise FROM hypers ORDER BY ord")
+        return [(k, Refit(st, n, a, b, v)) for k, st, n, a, b, v in rows]
 
     def latest_plan(self) -> tuple[int, int, np.ndarray] | None:
         row = self.db.execute(
