@@ -2,10 +2,10 @@
 measured in the same run: `detect_circles` against the implementation before issue 15
 (bench/baseline_hotspots.py) on maps of fields no scenario ships; the GP update against
 scikit-learn's refit and predict, with the share of this machine's flop and memory
-limits it reaches; the paper experiment in a process and as a whole `gpht sim` command;
-the 500 x 500 and 1000 x 1000 grids; and a table of the step's cost against n and
-n_test. Memory is each run's peak RSS, in a fresh child process so that one figure does
-not inherit another's."""
+limits it reaches; the paper experiment in a process and as a whole `gpht sim` command,
+and its step cost with learned hyperparameters against fixed ones; the 500 x 500 and
+1000 x 1000 grids; and a table of the step's cost against n and n_test. Memory is each
+run's peak RSS, in a fresh child process so that one figure does not inherit another's."""
 
 from __future__ import annotations
 
@@ -152,6 +152,7 @@ from planner.scenario import load, validate
 from planner.simulate import simulate
 spec = json.loads(sys.argv[1])
 s = load(spec["config"]) if "config" in spec else validate(spec["raw"])
+s = s.with_overrides(**spec.get("overrides", {}))
 t = time.perf_counter()
 rec = simulate(s, spec["method"])
 dt = time.perf_counter() - t
@@ -192,6 +193,26 @@ def paper_experiment() -> None:
     line("gpht sim --config missions/paper.toml", f"{t_sim:.2f} s",
          f"whole command, start-up and table included (best of 3); gpht --help {t_help:.2f} s;"
          " target <= 1.0 s", ok=t_sim <= 1.0)
+
+
+def learned_step_cost() -> None:
+    """The paper experiment's step cost with learned hyperparameters (`[gp] learn =
+    "ml2"`, its default refit_every and restarts) against fixed ones, each the best of
+    3 fresh processes, run in turn so that a change in load falls on both."""
+    steps = 4 * 100
+    times: dict[str, list[float]] = {"none": [], "ml2": []}
+    teams = {}
+    for _ in range(3):
+        for learn in times:
+            r = _child({"config": "missions/paper.toml", "method": "gpht",
+                        "overrides": {"gp": {"learn": learn}}})
+            times[learn].append(r["seconds"])
+            teams[learn] = r["team"]
+    fixed, learned = min(times["none"]), min(times["ml2"])
+    line("paper experiment step cost, learn = ml2", f"{learned / steps * 1e3:.2f} ms",
+         f"fixed {fixed / steps * 1e3:.2f} ms, ratio {learned / fixed:.2f}x (target <= 2x); "
+         f"{teams['ml2'].get('refits', 0):.0f} refits per agent; rmse {teams['ml2']['rmse']:.4f}"
+         f" against {teams['none']['rmse']:.4f}", ok=learned / fixed <= 2.0)
 
 
 def scale() -> None:
@@ -260,5 +281,6 @@ def run() -> None:
     detect()
     gp_update()
     paper_experiment()
+    learned_step_cost()
     scale()
     step_table()

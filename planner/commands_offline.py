@@ -22,7 +22,7 @@ from planner import sweep
 from planner.errors import GphtError, InputError
 from planner.record import RunRecord
 from planner.rerun_log import add_rerun_flags, finish_recording, sim_target
-from planner.scenario import METHODS, Scenario, load, validate
+from planner.scenario import METHODS, Scenario, field_of, load, validate
 from planner.simulate import simulate
 from sim_stub.families import FAMILIES, generate
 
@@ -56,6 +56,9 @@ def add_parser(sub) -> None:
     p.add_argument("--fields", type=int, default=30, help="with --family: how many fields")
     p.add_argument("--family-seed", type=int, default=0,
                    help="with --family: which fields of the family (another seed, other fields)")
+    p.add_argument("--noise-of-range", type=float, metavar="FRAC",
+                   help="with --family: each field's sensor noise sd is FRAC of the field's "
+                        "range on the test grid (instead of vehicle.sensor_noise)")
     p.set_defaults(func=cmd_compare)
 
 
@@ -202,10 +205,16 @@ def _sweep(args, label: str, jobs: list[tuple[Scenario, int, str]], names: list[
                          on_result=lambda: bar.advance(task))
 
 
-def family_scenario(s: Scenario, family: str, index: int, family_seed: int = 0) -> Scenario:
-    """`s` with its field replaced by field `index` of `family` (sim_stub.families)."""
+def family_scenario(s: Scenario, family: str, index: int, family_seed: int = 0,
+                    noise_of_range: float | None = None) -> Scenario:
+    """`s` with its field replaced by field `index` of `family` (sim_stub.families), and
+    with `noise_of_range`, a sensor noise sd of that fraction of the field's range."""
     spec = {"kind": "family", "family": family, "index": index, "family_seed": family_seed}
-    return validate({**s.raw, "field": spec}, s.path)
+    f = validate({**s.raw, "field": spec}, s.path)
+    if noise_of_range is None:
+        return f
+    span = float(np.ptp(field_of(f)(f.test_points())))
+    return f.with_overrides(vehicle={"sensor_noise": noise_of_range * span})
 
 
 def spread(values: list[float]) -> dict[str, float]:
@@ -224,7 +233,11 @@ def _compare_family(args, s: Scenario, family: str, methods: list[str], out: Pat
                          f"{', '.join(FAMILIES)})")
     if args.fields < 1:
         raise InputError(f"--fields: must be >= 1, got {args.fields}")
-    fields = [family_scenario(s, family, k, args.family_seed) for k in range(args.fields)]
+    noise = getattr(args, "noise_of_range", None)
+    if noise is not None and not (np.isfinite(noise) and noise >= 0):
+        raise InputError(f"--noise-of-range: must be >= 0, got {noise}")
+    fields = [family_scenario(s, family, k, args.family_seed, noise)
+              for k in range(args.fields)]
     seed0 = s.scenario["seed"]
     jobs = [(f, seed0 + j, m) for f in fields for j in range(args.seeds) for m in methods]
     names = [f"{m}-field{f.field['index']}-seed{seed}" for f, seed, m in jobs]
@@ -239,7 +252,8 @@ def _compare_family(args, s: Scenario, family: str, methods: list[str], out: Pat
                 by_method[m].append(next(results))
         g = generate(family, f.field["index"], s.domain["x"], s.domain["y"], args.family_seed)
         per_field.append({"index": f.field["index"], "family": g.family,
-                          "length_scale": g.length_scale, **summarise(by_method)})
+                          "length_scale": g.length_scale,
+                          "sensor_noise": f.vehicle["sensor_noise"], **summarise(by_method)})
     keys = [k for k in per_field[0][methods[0]] if k != "seeds"]
     across = {m: {k: spread([p[m][k] for p in per_field]) for k in keys} for m in methods}
     changes = {}
@@ -251,7 +265,7 @@ def _compare_family(args, s: Scenario, family: str, methods: list[str], out: Pat
                     for k in ("inside_count", "path_exposure", "rmse") if k in keys}
     out.mkdir(parents=True, exist_ok=True)
     summary = {"family": family, "family_seed": args.family_seed, "fields": args.fields,
-               "seeds": args.seeds, "methods": across, "changes": changes,
+               "seeds": args.seeds, "noise_of_range": noise, "methods": across, "changes": changes,
                "per_field": per_field}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
 

@@ -52,6 +52,7 @@ from collections.abc import Callable
 import numpy as np
 
 MAX_FULL_COVARIANCE_POINTS = 4000  # 4000^2 doubles = 128 MB
+CHUNK_VALUES = 1 << 21  # a refit forms the kernel rows K* 16 MB at a time
 
 
 def se_kernel(a: np.ndarray, b: np.ndarray, alpha: float, beta: float) -> np.ndarray:
@@ -98,6 +99,19 @@ class _GridRows:
         # (ny x m) @ (m x nx): one BLAS product; the scale is folded into the weights.
         return ((self.ey[:m].T * (self.scale * w)) @ self.ex[:m]).ravel()
 
+    def sum_sq(self, M: np.ndarray) -> np.ndarray:
+        """sum_j ((M K*)_j)^2 over the rows of M (m x n, K* the first n kernel rows), as
+        a flat n_test vector; K* is formed a band of grid rows at a time."""
+        n, nx, ny = M.shape[1], len(self.xs), len(self.ys)
+        out = np.empty(nx * ny)
+        band = max(1, CHUNK_VALUES // max(1, n * nx))
+        for b0 in range(0, ny, band):
+            b1 = min(ny, b0 + band)
+            K = (self.ey[:n, b0:b1, None] * self.ex[:n, None, :]).reshape(n, -1)
+            V = M @ K
+            out[b0 * nx:b1 * nx] = np.einsum("ij,ij->j", V, V) * self.scale**2
+        return out
+
     def grown(self, capacity: int, n: int) -> _GridRows:
         g = _GridRows.__new__(_GridRows)
         g.xs, g.ys, g.scale, g.c = self.xs, self.ys, self.scale, self.c
@@ -119,6 +133,11 @@ class _DenseRows:
 
     def combine(self, w: np.ndarray) -> np.ndarray:
         return w @ self.rows[: len(w)]
+
+    def sum_sq(self, M: np.ndarray) -> np.ndarray:
+        n = M.shape[1]
+        V = M @ self.rows[:n]
+        return np.einsum("ij,ij->j", V, V)
 
     def grown(self, capacity: int, n: int) -> _DenseRows:
         d = _DenseRows(self.test_points, self.alpha, self.beta, capacity)
@@ -168,14 +187,30 @@ class IncrementalGP:
         self.var = np.full(len(self.test_points), self.alpha**2)
 
     def refit(self, alpha: float, beta: float, noise: float) -> None:
-        """New hyperparameters (a learned fit): the factor is rebuilt once, from every
-        measurement in its conditioning order, in O(n^3 + n^2 n_test); later `add`s are
-        incremental again. Rebuilding by the same `add`s gives the bits a GP made with
-        these values from the start would have, so a replay or restore that refits at
-        the same point agrees exactly."""
+        """New hyperparameters (a learned fit): the factor is rebuilt once from every
+        measurement, by a Cholesky factorisation and one product V = L^-1 K* (in bands
+        of the grid), in O(n^3 + n^2 n_test); later `add`s are incremental again. A
+        replay or restore that refits at the same point gets the same bits."""
         X, y = self.X.copy(), self.y.copy()
+        n = len(X)
         self._reset(alpha, beta, noise, len(self._X))
-        self.add_many(X, y)
+        if not n:
+            return
+        K = se_kernel(X, X, self.alpha, self.beta)
+        K.flat[:: n + 1] += self.noise
+        try:
+            L = np.linalg.cholesky(K)
+        except np.linalg.LinAlgError:  # round-off: the adds clamp their pivots instead
+            self.add_many(X, y)
+            return
+        Li = np.tril(np.linalg.inv(L))
+        self._X[:n], self._y[:n], self._Li[:n, :n] = X, y, Li
+        for i in range(n):
+            self._rows.set(i, X[i])
+        self._n = n
+        self._z[:n] = Li @ self.residuals()
+        self.mean = self._prior_test + self._rows.combine(Li.T @ self._z[:n])
+        self.var = np.maximum(self.alpha**2 - self._rows.sum_sq(Li), 0.0)
 
     def residuals(self) -> np.ndarray:
         """y - m(X): the measurements less the prior mean at them (what the kernel models)."""

@@ -94,9 +94,23 @@ def test_compare_on_a_family_reports_spread_across_fields(small_config, tmp_path
     assert len(list((out / "jobs").glob("*.pkl"))) == 3 * 2 * 2
 
 
+def test_family_noise_is_a_share_of_each_fields_range(small_config, tmp_path):
+    out = tmp_path / "noisy"
+    r = gpht("compare", "--config", small_config, "--family", "sources", "--fields", 2,
+             "--seeds", 1, "--jobs", 1, "--methods", "gp", "--noise-of-range", 0.05,
+             "--out", out)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    pts = grid_points((0, 1), (0, 1), 30)  # the small scenario's test grid
+    for p in summary["per_field"]:
+        span = np.ptp(generate("sources", p["index"]).field(pts))
+        assert p["sensor_noise"] == pytest.approx(0.05 * span)
+
+
 @pytest.mark.parametrize("args, key", [
     (("--family", "lava"), "--family"),
     (("--family", "grf", "--fields", 0), "--fields"),
+    (("--family", "grf", "--noise-of-range", -0.1), "--noise-of-range"),
 ])
 def test_bad_family_input_is_one_line_exit_2(small_config, tmp_path, args, key):
     r = gpht("compare", "--config", small_config, *args, "--out", tmp_path / "x")

@@ -75,22 +75,29 @@ def test_fit_finds_the_values_the_data_came_from(alpha, beta, noise):
     assert 0.5 <= a <= 2.0 and 0.1 <= b <= 0.2 and 1e-6 <= v <= 1e-3
 
 
-@pytest.mark.parametrize("grid", [True, False])
-def test_refit_is_a_fresh_gp_with_the_new_values(grid):
+@pytest.mark.parametrize("grid, prior", [(True, False), (False, False), (True, True)])
+def test_refit_is_a_fresh_gp_with_the_new_values(grid, prior):
     T = grid_points((0, 1), (0, 1), 15) if grid else np.random.default_rng(3).random((90, 2))
     X, y = gp_sample(40, 1.0, 0.2, 1e-4, seed=4)
+    m = (lambda p: 0.3 + 0.5 * p[:, 0]) if prior else None
     gp = IncrementalGP(T, 1.0, 0.1, 1e-6)
+    gp.refit(0.9, 0.2, 1e-5)  # with nothing yet: only the prior values change
+    assert gp.n == 0 and np.all(gp.var == 0.81)
+    gp.set_prior_mean(m)
     gp.add_many(X[:30], y[:30])
     gp.refit(1.4, 0.25, 1e-3)
     gp.add_many(X[30:], y[30:])  # incremental again after the refit
     fresh = IncrementalGP(T, 1.4, 0.25, 1e-3)
+    fresh.set_prior_mean(m)
     fresh.add_many(X, y)
-    np.testing.assert_array_equal(gp.mean, fresh.mean)
-    np.testing.assert_array_equal(gp.var, fresh.var)
+    if prior:
+        y = y - m(X)
+    np.testing.assert_allclose(gp.mean, fresh.mean, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(gp.var, fresh.var, rtol=0, atol=1e-9)
     kernel = ConstantKernel(1.4**2) * RBF(0.25)
     sk = GaussianProcessRegressor(kernel, alpha=1e-3, optimizer=None).fit(X, y)
     mean, sd = sk.predict(T, return_std=True)
-    np.testing.assert_allclose(gp.mean, mean, atol=1e-8)
+    np.testing.assert_allclose(gp.mean, mean + (m(T) if prior else 0.0), atol=1e-8)
     np.testing.assert_allclose(gp.var, sd**2, atol=1e-8)
 
 
