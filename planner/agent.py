@@ -34,7 +34,9 @@ class AgentConfig:
     """The scenario values one agent needs, with the paper's names."""
 
     agent: int
-    method: str  # gp (no avoidance) | gpht (the paper's method) | safe (planner.safe)
+    # gp (no avoidance) | gpht (the paper's method) | safe (planner.safe), or one of
+    # their ablations (planner.scenario.METHODS)
+    method: str
     seed: int
     test_points: np.ndarray
     grid_shape: tuple[int, int]
@@ -73,6 +75,26 @@ class AgentConfig:
             restarts=s.gp["restarts"], alpha_bounds=s.gp["alpha_bounds"],
             beta_bounds=s.gp["beta_bounds"], noise_bounds=s.gp["noise_bounds"],
         )
+
+    @property
+    def base(self) -> str:
+        """The method an ablation varies: gp, gpht or safe."""
+        return self.method.split("+")[0].split("-")[0]
+
+    @property
+    def tour(self) -> bool:
+        """Whether the plan is visited in a short order (always so for `safe`)."""
+        return self.base == "safe" or self.method.endswith("+tour")
+
+    @property
+    def ucb_kappa(self) -> float:
+        """`safe`'s kappa in mu + kappa sigma; 0 (the mean alone) for `safe-mean`."""
+        return 0.0 if self.method == "safe-mean" else self.kappa
+
+    @property
+    def routed(self) -> bool:
+        """Whether `safe` routes a leg round the unsafe set (not for `safe-noroute`)."""
+        return self.method != "safe-noroute"
 
     @property
     def lo(self) -> np.ndarray:
@@ -129,11 +151,26 @@ def new_agent(config: AgentConfig, plan: np.ndarray, home: np.ndarray) -> AgentS
     gp = IncrementalGP(config.test_points, config.alpha, config.beta, config.noise)
     state = AgentState(config=config, gp=gp, plan=np.array(plan, dtype=float),
                        position=np.array(home, dtype=float))
-    if config.method == "safe":
+    if config.base == "safe":
         from planner import safe  # scipy.ndimage and csgraph: loaded only for method safe
 
         safe.prepare(state)
+    elif config.tour:
+        _tour(state)
     return state
+
+
+def _tour(state: AgentState, current: np.ndarray | None = None) -> bool:
+    """`+tour`: the plan put in `safe`'s short visiting order; whether it changed."""
+    from planner import routing
+
+    if len(state.plan) < 2:
+        return False
+    perm = routing.order(state.position, state.plan, current)
+    state.plan = state.plan[perm]
+    changed = not np.array_equal(perm, np.arange(len(perm)))
+    state.order_changes += int(changed)
+    return changed
 
 
 @dataclass(frozen=True)
@@ -202,7 +239,7 @@ def update_map(state: AgentState) -> None:
     """Eqs. 8 and 9 on the current estimate; circles are reused while the map is unchanged."""
     cfg = state.config
     new_map = hotspots.high_intensity_map(state.mean, cfg.grid_shape, cfg.threshold)
-    if cfg.method == "gp":
+    if cfg.base == "gp":
         state.binary_map = new_map
         return
     if state.binary_map is None or not np.array_equal(new_map, state.binary_map):
@@ -238,16 +275,18 @@ def step(
 
     moved = failed = 0
     reordered, route = False, 0
-    if cfg.method == "safe":
+    if cfg.base == "safe":
         from planner import safe
 
         r = safe.replan(state)
         moved, failed, reordered, route = r.moved, r.failed, r.reordered, r.route
-    elif cfg.method == "gpht" and len(state.circles):
+    elif cfg.base == "gpht" and len(state.circles):
         rng = np.random.default_rng([cfg.seed, cfg.agent, state.step, 3])
         r = relocate(state.plan, state.circles, cfg.lo, cfg.hi, rng, cfg.max_tries)
         moved, failed = int(r.moved.sum()), r.failed
         state.plan = r.plan
+        if cfg.tour and moved:  # re-optimised from the current order, as `safe` does
+            reordered = _tour(state, np.arange(len(state.plan)))
     state.relocations += moved
     state.relocation_failures += failed
     state.step += 1

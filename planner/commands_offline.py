@@ -179,16 +179,11 @@ def _compare_one(args, config, s, out: Path) -> None:
     for m in methods:
         table.add_row(m, *(f"{summary[m][k]:.4g}" for k in keys))
     console.print(table)
-    for base_name in ("gp", "gpht"):
-        if base_name not in summary:
-            continue
+    for base_name, m in _pairs(methods):
         base = summary[base_name]
-        for m in methods:
-            if m in ("gp", base_name):
-                continue
-            parts = [f"{k} {_change(summary[m].get(k), base.get(k))}"
-                     for k in ("inside_count", "path_exposure", "rmse") if k in base]
-            console.print(f"{m} vs {base_name}: " + ", ".join(parts))
+        parts = [f"{k} {_change(summary[m].get(k), base.get(k))}"
+                 for k in ("inside_count", "path_exposure", "rmse") if k in base]
+        console.print(f"{m} vs {base_name}: " + ", ".join(parts))
     console.print(f"wrote {out / 'summary.json'} and {len(paths)} figures in {out}")
 
 
@@ -256,13 +251,10 @@ def _compare_family(args, s: Scenario, family: str, methods: list[str], out: Pat
                           "sensor_noise": f.vehicle["sensor_noise"], **summarise(by_method)})
     keys = [k for k in per_field[0][methods[0]] if k != "seeds"]
     across = {m: {k: spread([p[m][k] for p in per_field]) for k in keys} for m in methods}
-    changes = {}
-    for base in ("gp", "gpht"):
-        for m in methods:
-            if base in methods and m not in ("gp", base):
-                changes[f"{m} vs {base}"] = {
-                    k: spread([_ratio(p[m][k], p[base][k]) for p in per_field])
-                    for k in ("inside_count", "path_exposure", "rmse") if k in keys}
+    changes = {f"{m} vs {base}": {
+        k: spread([_ratio(p[m][k], p[base][k]) for p in per_field])
+        for k in ("inside_count", "path_exposure", "rmse") if k in keys}
+        for base, m in _pairs(methods)}
     out.mkdir(parents=True, exist_ok=True)
     summary = {"family": family, "family_seed": args.family_seed, "fields": args.fields,
                "seeds": args.seeds, "noise_of_range": noise, "methods": across, "changes": changes,
@@ -286,6 +278,15 @@ def _compare_family(args, s: Scenario, family: str, methods: list[str], out: Pat
                  f"{100 * v['p90']:+.1f}] ({v['n']} fields)" for k, v in per_key.items()]
         console.print(f"{name}, median change per field: " + ", ".join(parts))
     console.print(f"wrote {out / 'summary.json'}")
+
+
+BASES = ("gp", "gp+tour", "gpht")  # what the other methods are measured against
+
+
+def _pairs(methods: list[str]) -> list[tuple[str, str]]:
+    """(base, method) for each base compared and each method not a base before it."""
+    return [(base, m) for i, base in enumerate(BASES) if base in methods
+            for m in methods if m != base and m not in BASES[:i]]
 
 
 def _fmt_spread(v: dict[str, float]) -> str:

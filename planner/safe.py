@@ -133,7 +133,7 @@ def _reorder(state: AgentState) -> bool:
 def replan(state: AgentState, horizon: int = HORIZON, defer: bool = DEFER) -> Replan:
     """The `safe` part of a step, after the GP update: unsafe set, moves, order, route."""
     cfg = state.config
-    U = unsafe_set(state.mean, state.var, cfg.grid_shape, cfg.threshold, cfg.kappa)
+    U = unsafe_set(state.mean, state.var, cfg.grid_shape, cfg.threshold, cfg.ucb_kappa)
     state.unsafe = U
     state.route = np.zeros((0, 2))
     n = len(state.plan)
@@ -168,7 +168,7 @@ def replan(state: AgentState, horizon: int = HORIZON, defer: bool = DEFER) -> Re
     if moved or touched:
         reordered = _reorder(state) or touched
         state.order_changes += int(reordered)
-    if routing.leg_crosses(U, cfg.extent, state.position, state.plan[0]):
+    if cfg.routed and routing.leg_crosses(U, cfg.extent, state.position, state.plan[0]):
         state.route = routing.detour(U, cfg.extent, state.position, state.plan[0])
         state.detours += int(len(state.route) > 0)
     return Replan(moved, m.failed, reordered, len(state.route))

@@ -20,7 +20,11 @@ import numpy as np
 from sim_stub.families import FAMILIES
 from sim_stub.fields import FIELD_KINDS
 
-METHODS = ("gp", "gpht", "safe")
+# The three methods, and ablations that each add or remove one part (docs/ablation.md):
+# `+tour` visits the plan in the short order `safe` uses (nearest neighbour, then 2-opt,
+# again after every move); `safe-mean` judges the unsafe set by the mean alone (no
+# upper confidence bound); `safe-noroute` flies straight legs (no routing round U).
+METHODS = ("gp", "gpht", "safe", "gp+tour", "gpht+tour", "safe-mean", "safe-noroute")
 SHARING_MODES = ("none", "average", "data")
 LEARN_MODES = ("none", "ml2")
 
