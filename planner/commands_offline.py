@@ -213,13 +213,18 @@ def family_scenario(s: Scenario, family: str, index: int, family_seed: int = 0,
 
 
 def spread(values: list[float]) -> dict[str, float]:
-    """Median and 10th and 90th percentiles, over the finite values only."""
+    """Median and 10th and 90th percentiles, over the finite values only, and a 95%
+    bootstrap confidence interval of the median (seeded, so a summary is reproducible)."""
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
     if not len(v):
-        return {"median": float("nan"), "p10": float("nan"), "p90": float("nan"), "n": 0}
+        nan = float("nan")
+        return {"median": nan, "p10": nan, "p90": nan, "ci_lo": nan, "ci_hi": nan, "n": 0}
     p10, med, p90 = np.percentile(v, [10, 50, 90])
-    return {"median": float(med), "p10": float(p10), "p90": float(p90), "n": len(v)}
+    boot = np.median(np.random.default_rng(0).choice(v, (2000, len(v))), axis=1)
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    return {"median": float(med), "p10": float(p10), "p90": float(p90),
+            "ci_lo": float(lo), "ci_hi": float(hi), "n": len(v)}
 
 
 def _compare_family(args, s: Scenario, family: str, methods: list[str], out: Path) -> None:
@@ -274,8 +279,9 @@ def _compare_family(args, s: Scenario, family: str, methods: list[str], out: Pat
         table.add_row(m, *(_fmt_spread(across[m][k]) for k in shown))
     console.print(table)
     for name, per_key in changes.items():
-        parts = [f"{k} {100 * v['median']:+.1f}% [{100 * v['p10']:+.1f}, "
-                 f"{100 * v['p90']:+.1f}] ({v['n']} fields)" for k, v in per_key.items()]
+        parts = [f"{k} {100 * v['median']:+.1f}% (CI {100 * v['ci_lo']:+.1f}.."
+                 f"{100 * v['ci_hi']:+.1f}; p10/p90 {100 * v['p10']:+.1f}/"
+                 f"{100 * v['p90']:+.1f}; {v['n']} fields)" for k, v in per_key.items()]
         console.print(f"{name}, median change per field: " + ", ".join(parts))
     console.print(f"wrote {out / 'summary.json'}")
 

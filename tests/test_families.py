@@ -89,6 +89,7 @@ def test_compare_on_a_family_reports_spread_across_fields(small_config, tmp_path
             per = [p[m][k] for p in summary["per_field"]]
             assert v["median"] == pytest.approx(np.median(per))
             assert min(per) <= v["p10"] <= v["median"] <= v["p90"] <= max(per)
+            assert min(per) <= v["ci_lo"] <= v["median"] <= v["ci_hi"] <= max(per)
     # The fields differ, so the figures do.
     assert len({p["gp"]["rmse"] for p in summary["per_field"]}) == 3
     assert len(list((out / "jobs").glob("*.pkl"))) == 3 * 2 * 2
