@@ -4,7 +4,11 @@
 several methods from the same initial plans over N seeds (in parallel processes),
 writes DIR/summary.json with the means over seeds, and draws the paper's figures and
 the flown paths (fig9). Given `--config` several times, it runs each scenario in turn,
-prints one table per scenario and writes each into DIR/<scenario name>/.
+prints one table per scenario and writes each into DIR/<scenario name>/. With
+`--family NAME --fields K` it runs on K generated fields of a family instead of the
+scenario's field (`sim_stub.families`) and reports the spread across fields: median,
+10th and 90th percentiles and a bootstrap interval of the median, of every figure and
+of each method's change per field against the baselines (`BASES`).
 """
 
 from __future__ import annotations
