@@ -153,4 +153,4 @@ def test_every_method_the_schema_accepts_is_registered():
     from planner.scenario import METHODS as NAMES
 
     assert tuple(METHODS) == NAMES
-    assert [m.circles for m in METHODS.values()] == [False, True, True]
+    assert [m.circles for m in METHODS.values()] == [False, True, True, False, True, True, True]

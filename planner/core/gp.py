@@ -4,7 +4,8 @@ The kernel is the paper's squared exponential (eq. 2),
 
     k(x, x') = alpha^2 exp(-||x - x'||^2 / (2 beta^2)),
 
-with fixed hyperparameters: alpha scales the output (its square is the prior variance),
+with hyperparameters fixed between refits (`refit`, for learned values;
+`planner.core.learn`): alpha scales the output (its square is the prior variance),
 beta is the length scale. With measurements (X, y) and noise variance sigma_n^2 the
 posterior over the fixed test points X* is (eqs. 6, 7)
 
@@ -51,6 +52,7 @@ from collections.abc import Callable
 import numpy as np
 
 MAX_FULL_COVARIANCE_POINTS = 4000  # 4000^2 doubles = 128 MB
+CHUNK_VALUES = 1 << 21  # a refit forms the kernel rows K* 16 MB at a time
 
 
 def se_kernel(a: np.ndarray, b: np.ndarray, alpha: float, beta: float) -> np.ndarray:
@@ -97,6 +99,19 @@ class _GridRows:
         # (ny x m) @ (m x nx): one BLAS product; the scale is folded into the weights.
         return ((self.ey[:m].T * (self.scale * w)) @ self.ex[:m]).ravel()
 
+    def sum_sq(self, M: np.ndarray) -> np.ndarray:
+        """sum_j ((M K*)_j)^2 over the rows of M (m x n, K* the first n kernel rows), as
+        a flat n_test vector; K* is formed a band of grid rows at a time."""
+        n, nx, ny = M.shape[1], len(self.xs), len(self.ys)
+        out = np.empty(nx * ny)
+        band = max(1, CHUNK_VALUES // max(1, n * nx))
+        for b0 in range(0, ny, band):
+            b1 = min(ny, b0 + band)
+            K = (self.ey[:n, b0:b1, None] * self.ex[:n, None, :]).reshape(n, -1)
+            V = M @ K
+            out[b0 * nx:b1 * nx] = np.einsum("ij,ij->j", V, V) * self.scale**2
+        return out
+
     def grown(self, capacity: int, n: int) -> _GridRows:
         g = _GridRows.__new__(_GridRows)
         g.xs, g.ys, g.scale, g.c = self.xs, self.ys, self.scale, self.c
@@ -118,6 +133,11 @@ class _DenseRows:
 
     def combine(self, w: np.ndarray) -> np.ndarray:
         return w @ self.rows[: len(w)]
+
+    def sum_sq(self, M: np.ndarray) -> np.ndarray:
+        n = M.shape[1]
+        V = M @ self.rows[:n]
+        return np.einsum("ij,ij->j", V, V)
 
     def grown(self, capacity: int, n: int) -> _DenseRows:
         d = _DenseRows(self.test_points, self.alpha, self.beta, capacity)
@@ -146,22 +166,55 @@ class IncrementalGP:
         capacity: int = 128,
     ) -> None:
         self.test_points = np.ascontiguousarray(test_points, dtype=float)
+        self._axes = grid_axes(self.test_points)
+        self._prior: Callable[[np.ndarray], np.ndarray] | None = None
+        self._prior_test = np.zeros(len(self.test_points))
+        self._reset(alpha, beta, noise, capacity)
+
+    def _reset(self, alpha: float, beta: float, noise: float, capacity: int) -> None:
+        """No measurements, these hyperparameters; the prior mean is kept."""
         self.alpha, self.beta, self.noise = float(alpha), float(beta), float(noise)
         self.min_pivot = max(self.noise, 1e-10 * self.alpha**2)
-        n_test = len(self.test_points)
         self._X = np.empty((capacity, 2))
         self._y = np.empty(capacity)
         self._Li = np.zeros((capacity, capacity))  # L^-1, lower triangular
         self._z = np.empty(capacity)
-        axes = grid_axes(self.test_points)
         self._rows: _GridRows | _DenseRows = (
-            _GridRows(*axes, self.alpha, self.beta, capacity) if axes is not None
+            _GridRows(*self._axes, self.alpha, self.beta, capacity) if self._axes is not None
             else _DenseRows(self.test_points, self.alpha, self.beta, capacity))
         self._n = 0
-        self._prior: Callable[[np.ndarray], np.ndarray] | None = None
-        self._prior_test = np.zeros(n_test)
-        self.mean = np.zeros(n_test)
-        self.var = np.full(n_test, self.alpha**2)
+        self.mean = self._prior_test.copy()
+        self.var = np.full(len(self.test_points), self.alpha**2)
+
+    def refit(self, alpha: float, beta: float, noise: float) -> None:
+        """New hyperparameters (a learned fit): the factor is rebuilt once from every
+        measurement, by a Cholesky factorisation and one product V = L^-1 K* (in bands
+        of the grid), in O(n^3 + n^2 n_test); later `add`s are incremental again. A
+        replay or restore that refits at the same point gets the same bits."""
+        X, y = self.X.copy(), self.y.copy()
+        n = len(X)
+        self._reset(alpha, beta, noise, len(self._X))
+        if not n:
+            return
+        K = se_kernel(X, X, self.alpha, self.beta)
+        K.flat[:: n + 1] += self.noise
+        try:
+            L = np.linalg.cholesky(K)
+        except np.linalg.LinAlgError:  # round-off: the adds clamp their pivots instead
+            self.add_many(X, y)
+            return
+        Li = np.tril(np.linalg.inv(L))
+        self._X[:n], self._y[:n], self._Li[:n, :n] = X, y, Li
+        for i in range(n):
+            self._rows.set(i, X[i])
+        self._n = n
+        self._z[:n] = Li @ self.residuals()
+        self.mean = self._prior_test + self._rows.combine(Li.T @ self._z[:n])
+        self.var = np.maximum(self.alpha**2 - self._rows.sum_sq(Li), 0.0)
+
+    def residuals(self) -> np.ndarray:
+        """y - m(X): the measurements less the prior mean at them (what the kernel models)."""
+        return self.y - (self._prior(self.X) if self._prior and self._n else 0.0)
 
     @property
     def n(self) -> int:

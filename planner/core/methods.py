@@ -11,8 +11,9 @@ what becomes of its remaining plan. A method is a small object with:
 `gp` leaves the plan alone (the paper's baseline), `gpht` relocates the points inside the
 circles (section III-C), `safe` keeps the plan off the GP's upper-confidence unsafe set
 and routes the legs round it (`planner.core.safe`, docs/safe.md). A new method is one
-more class here and its name in `planner.scenario.METHODS`, which the schema checks
-(a test keeps the two the same).
+more entry in `METHODS` here and its name in `planner.scenario.METHODS`, which the
+schema checks (a test keeps the two the same). The ablations of docs/ablation.md are
+variants of the three: `gp+tour`, `gpht+tour`, `safe-mean`, `safe-noroute`.
 """
 
 from __future__ import annotations
@@ -39,34 +40,61 @@ class Replan:
 
 
 class Method(Protocol):
-    name: str
-    circles: bool
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def circles(self) -> bool: ...
 
     def prepare(self, state: AgentState) -> None: ...
 
     def replan(self, state: AgentState) -> Replan: ...
 
 
-class Gp:
-    """No avoidance: the plan is flown as drawn."""
+def tour(state: AgentState, current: np.ndarray | None = None) -> bool:
+    """The plan put in `safe`'s short visiting order (nearest neighbour, then 2-opt, from
+    `current` if given); whether it changed."""
+    from planner.core import routing
 
-    name, circles = "gp", False
+    if len(state.plan) < 2:
+        return False
+    perm = routing.order(state.position, state.plan, current)
+    state.plan = state.plan[perm]
+    changed = not np.array_equal(perm, np.arange(len(perm)))
+    state.order_changes += int(changed)
+    return changed
+
+
+@dataclass(frozen=True)
+class Gp:
+    """No avoidance: the plan is flown as drawn. `gp+tour` (an ablation) visits it in
+    `safe`'s short order."""
+
+    name: str = "gp"
+    with_tour: bool = False
+    circles = False
 
     def prepare(self, state: AgentState) -> None:
-        pass
+        if self.with_tour:
+            tour(state)
 
     def replan(self, state: AgentState) -> Replan:
         return Replan(0, 0)
 
 
+@dataclass(frozen=True)
 class Gpht:
     """The paper's method: points inside a circle are relocated out of it, seeded per
-    agent and step so that a run is reproducible."""
+    agent and step so that a run is reproducible. `gpht+tour` (an ablation) visits the
+    plan in `safe`'s short order, optimised again after every move."""
 
-    name, circles = "gpht", True
+    name: str = "gpht"
+    with_tour: bool = False
+    circles = True
 
     def prepare(self, state: AgentState) -> None:
-        pass
+        if self.with_tour:
+            tour(state)
 
     def replan(self, state: AgentState) -> Replan:
         cfg = state.config
@@ -75,13 +103,20 @@ class Gpht:
         rng = np.random.default_rng([cfg.seed, cfg.agent, state.step, 3])
         rel = relocate(state.plan, state.circles, cfg.lo, cfg.hi, rng, cfg.max_tries)
         state.plan = rel.plan
-        return Replan(int(rel.moved.sum()), rel.failed)
+        moved = int(rel.moved.sum())
+        reordered = self.with_tour and moved > 0 and tour(state, np.arange(len(state.plan)))
+        return Replan(moved, rel.failed, bool(reordered))
 
 
+@dataclass(frozen=True)
 class Safe:
-    """Upper-confidence avoidance with routed legs (`planner.core.safe`)."""
+    """Upper-confidence avoidance with routed legs (`planner.core.safe`). Its ablations:
+    `safe-mean` judges the unsafe set by the mean alone, `safe-noroute` flies straight."""
 
-    name, circles = "safe", True
+    name: str = "safe"
+    upper_bound: bool = True
+    route: bool = True
+    circles = True
 
     def prepare(self, state: AgentState) -> None:
         from planner.core import safe  # scipy.ndimage and csgraph: loaded only when used
@@ -91,10 +126,15 @@ class Safe:
     def replan(self, state: AgentState) -> Replan:
         from planner.core import safe
 
-        return safe.replan(state)
+        return safe.replan(state, upper_bound=self.upper_bound, route=self.route)
 
 
-METHODS: dict[str, Method] = {m.name: m for m in (Gp(), Gpht(), Safe())}
+# The three methods, then ablations that each add or remove one part (docs/ablation.md).
+METHODS: dict[str, Method] = {m.name: m for m in (
+    Gp(), Gpht(), Safe(),
+    Gp("gp+tour", with_tour=True), Gpht("gpht+tour", with_tour=True),
+    Safe("safe-mean", upper_bound=False), Safe("safe-noroute", route=False),
+)}
 
 
 def method_of(name: str) -> Method:

@@ -124,10 +124,14 @@ def _reorder(state: AgentState) -> bool:
     return not np.array_equal(perm, idx)
 
 
-def replan(state: AgentState, horizon: int = HORIZON, defer: bool = DEFER) -> Replan:
-    """The `safe` part of a step, after the GP update: unsafe set, moves, order, route."""
+def replan(state: AgentState, horizon: int = HORIZON, defer: bool = DEFER,
+           upper_bound: bool = True, route: bool = True) -> Replan:
+    """The `safe` part of a step, after the GP update: unsafe set, moves, order, route.
+    Ablations: without `upper_bound` the unsafe set is the mean's alone (kappa = 0);
+    without `route` the legs are flown straight."""
     cfg = state.config
-    U = unsafe_set(state.mean, state.var, cfg.grid_shape, cfg.threshold, cfg.kappa)
+    kappa = cfg.kappa if upper_bound else 0.0
+    U = unsafe_set(state.mean, state.var, cfg.grid_shape, cfg.threshold, kappa)
     state.unsafe = U
     state.route = np.zeros((0, 2))
     n = len(state.plan)
@@ -162,7 +166,7 @@ def replan(state: AgentState, horizon: int = HORIZON, defer: bool = DEFER) -> Re
     if moved or touched:
         reordered = _reorder(state) or touched
         state.order_changes += int(reordered)
-    if routing.leg_crosses(U, cfg.extent, state.position, state.plan[0]):
+    if route and routing.leg_crosses(U, cfg.extent, state.position, state.plan[0]):
         state.route = routing.detour(U, cfg.extent, state.position, state.plan[0])
         state.detours += int(len(state.route) > 0)
     return Replan(moved, m.failed, reordered, len(state.route))

@@ -17,11 +17,18 @@ from typing import Any
 
 import numpy as np
 
+from planner.scenario.families import FAMILIES
 from planner.scenario.fields import FIELD_KINDS
 from planner.scenario.grid import Grid
 
-METHODS = ("gp", "gpht", "safe")
+# The names of the methods in planner.core.methods (a test keeps them the same): the
+# three methods, and ablations that each add or remove one part (docs/ablation.md).
+# `+tour` visits the plan in the short order `safe` uses (nearest neighbour, then 2-opt,
+# again after every move); `safe-mean` judges the unsafe set by the mean alone (no
+# upper confidence bound); `safe-noroute` flies straight legs (no routing round U).
+METHODS = ("gp", "gpht", "safe", "gp+tour", "gpht+tour", "safe-mean", "safe-noroute")
 SHARING_MODES = ("none", "average", "data")
+LEARN_MODES = ("none", "ml2")
 
 
 class ScenarioError(ValueError):
@@ -140,11 +147,24 @@ SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
         "background": (_num(), 0.0),
         "path": (_str, None),
         "bounds": (_pair(_num()), None),
+        # kind = "family": field `index` of a family of random fields (planner.scenario.families)
+        "family": (_choice(FAMILIES), None),
+        "index": (_int(0), 0),
+        "family_seed": (_int(0), 0),
     },
     "gp": {
         "alpha": (_num(0, strict_lo=True), 1.0),
         "beta": (_num(0, strict_lo=True), 0.1),
         "noise": (_num(0), 1e-6),
+        # "ml2": alpha, beta and noise fitted by maximum marginal likelihood every
+        # refit_every measurements, within the bounds (planner.core.learn); beta_bounds
+        # defaults to [0.01, 1] of the domain's side.
+        "learn": (_choice(LEARN_MODES), "none"),
+        "refit_every": (_int(1, 1_000_000), 20),
+        "restarts": (_int(0, 50), 4),
+        "alpha_bounds": (_pair(_num(0, strict_lo=True)), (0.01, 100.0)),
+        "beta_bounds": (_pair(_num(0, strict_lo=True)), None),
+        "noise_bounds": (_pair(_num(0, strict_lo=True)), (1e-6, 10.0)),
     },
     "hotspots": {
         "threshold": (_num(), 1.0),
@@ -253,10 +273,21 @@ def validate(raw: dict[str, Any], path: Path | None = None) -> Scenario:
         lo, hi = d[axis]
         if not hi > lo:
             raise ScenarioError(f"domain.{axis}: zero-area domain, need lo < hi, got [{lo}, {hi}]")
+    gp = tables["gp"]
+    if gp["beta_bounds"] is None:
+        side = min(d["x"][1] - d["x"][0], d["y"][1] - d["y"][0])
+        gp["beta_bounds"] = (0.01 * side, side)
+    for name in ("alpha", "beta", "noise"):
+        lo, hi = gp[f"{name}_bounds"]
+        if not lo <= gp[name] <= hi:
+            raise ScenarioError(f"gp.{name}_bounds: must include gp.{name} ({gp[name]:g}), "
+                                f"got [{lo:g}, {hi:g}]")
     if h["r_min"] > h["r_max"]:
         raise ScenarioError(f"hotspots.r_min: must be <= r_max ({h['r_max']}), got {h['r_min']}")
     if f["kind"] == "sources" and f["sources"] is None:
         raise ScenarioError("field.sources: required when field.kind = 'sources'")
+    if f["kind"] == "family" and f["family"] is None:
+        raise ScenarioError("field.family: required when field.kind = 'family'")
     if f["kind"] == "grid":
         if f["path"] is None:
             raise ScenarioError("field.path: required when field.kind = 'grid'")

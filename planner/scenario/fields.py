@@ -2,20 +2,22 @@
 
 Every field is a callable taking points of shape (..., 2) in domain units and returning
 values of shape (...). Select one by name and parameters with `make_field(spec)`, where
-`spec` is the `[field]` table of a scenario file.
+`spec` is the `[field]` table of a scenario file. Kind `family` is one field of a
+family of random fields (`planner.scenario.families`), drawn again from its name and index.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 Field = Callable[[np.ndarray], np.ndarray]
-FIELD_KINDS = ("paper", "sources", "grid")
+FIELD_KINDS = ("paper", "sources", "grid", "family")
 
 
 def paper(points: np.ndarray) -> np.ndarray:
@@ -51,17 +53,22 @@ class GridField:
     x_range: tuple[float, float]
     y_range: tuple[float, float]
 
-    def __call__(self, points: np.ndarray) -> np.ndarray:
+    @cached_property
+    def _interp(self):
         from scipy.interpolate import RegularGridInterpolator  # costly import: grid fields only
 
         ny, nx = self.values.shape
         xs = np.linspace(*self.x_range, nx)
         ys = np.linspace(*self.y_range, ny)
-        interp = RegularGridInterpolator(
+        return RegularGridInterpolator(
             (ys, xs), self.values, method="linear", bounds_error=False, fill_value=None
         )
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
         p = np.asarray(points, dtype=float)
-        return interp(np.stack([p[..., 1], p[..., 0]], axis=-1))
+        # The interpolator turns a single point (2,) into (1,): give back shape (...)
+        # as every field does, so a single reading is a 0-d value.
+        return self._interp(np.stack([p[..., 1], p[..., 0]], axis=-1)).reshape(p.shape[:-1])
 
 
 def make_field(
@@ -88,4 +95,9 @@ def make_field(
             path = base_dir / path
         values = np.load(path)
         return GridField(np.asarray(values, dtype=float), x_range, y_range)
+    if kind == "family":
+        from planner.scenario.families import generate
+
+        return generate(spec["family"], spec["index"], x_range, y_range,
+                        spec["family_seed"]).field
     raise ValueError(f"unknown field kind {kind!r}")
