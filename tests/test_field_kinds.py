@@ -34,6 +34,7 @@ FIELDS = {
                 '  { x = 0.3, y = 0.6, strength = 2.0, width = 0.15 },\n'
                 '  { x = 0.7, y = 0.3, strength = 1.5, width = 0.1 },\n]\n'),
     "grid": '[field]\nkind = "grid"\npath = "field.npy"\n',
+    "family": '[field]\nkind = "family"\nfamily = "ridges"\nindex = 1\n',
 }
 
 
