@@ -72,6 +72,6 @@ def cmd_plan(args) -> int:
         try:
             return planner.run()
         finally:
-            planner.flight.store.close()
+            planner.store.close()
     finally:
         logger.close()
