@@ -154,3 +154,21 @@ def test_every_method_the_schema_accepts_is_registered():
 
     assert tuple(METHODS) == NAMES
     assert [m.circles for m in METHODS.values()] == [False, True, True, False, True, True, True]
+
+
+def test_every_figure_a_run_reports_is_registered_once():
+    """The figures of `gpht sim` (and so of compare's summaries) are the registry's:
+    planner.core.metrics.FIGURES names each once, with how a team's figure is made."""
+    from planner.core.metrics import FIGURES, SUMMED, keys
+    from planner.flight.simulate import simulate
+
+    s = validate({"scenario": {"name": "figs", "agents": 2, "n_trn": 8, "seed": 1,
+                               "method": "safe"}, "domain": {"grid": 20}})
+    rec = simulate(s)
+    team = rec.team()
+    assert set(team) <= set(FIGURES), set(team) - set(FIGURES)
+    per = [a.figures(rec.threshold) for a in rec.agents]
+    for k in team:
+        expect = sum(p[k] for p in per) if k in SUMMED else np.mean([p[k] for p in per])
+        assert team[k] == pytest.approx(expect, nan_ok=True), k
+    assert keys("headline") == ("rmse", "l2_error", "inside_count", "inside_intensity")

@@ -23,6 +23,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from planner.cli import sweep
+from planner.core import metrics
 from planner.core.record import RunRecord
 from planner.errors import GphtError, InputError
 from planner.flight.simulate import simulate
@@ -30,8 +31,7 @@ from planner.recording.rerun_log import add_rerun_flags, finish_recording, sim_t
 from planner.scenario import METHODS, Scenario, field_of, load, validate
 from planner.scenario.families import FAMILIES, generate
 
-SUMMARY_KEYS = ("rmse", "l2_error", "inside_count", "inside_intensity")
-PATH_KEYS = ("path_exposure", "time_above_s", "distance")  # planner.core.exposure, team totals
+SUMMARY_KEYS = metrics.keys("headline")
 
 
 def add_parser(sub) -> None:
@@ -66,8 +66,7 @@ def add_parser(sub) -> None:
     p.set_defaults(func=cmd_compare)
 
 
-TABLE_KEYS = ("rmse", "l2_error", "inside_count", "inside_intensity", "relocations",
-              "peers_met", "path_exposure", "distance")
+TABLE_KEYS = metrics.keys("agents")
 
 
 def agent_table(rec: RunRecord, title: str) -> Table:
@@ -177,7 +176,7 @@ def _compare_one(args, config, s, out: Path) -> None:
         console = Console(width=160)  # piped or logged: keep every column's figures whole
     table = Table(title=f"{s.scenario['name']}: means over {args.seeds} seeds")
     table.add_column("method")
-    keys = [*SUMMARY_KEYS, "relocations", *(k for k in PATH_KEYS if k in summary[methods[0]])]
+    keys = [k for k in metrics.keys("compare") if k in summary[methods[0]]]
     for k in keys:
         table.add_column(k, justify="right")
     for m in methods:
@@ -276,7 +275,7 @@ def _compare_family(args, s: Scenario, family: str, methods: list[str], out: Pat
     table = Table(title=f"{s.scenario['name']} on {args.fields} {family} fields, "
                         f"{args.seeds} seeds each: median [10th, 90th percentile] across fields")
     table.add_column("method")
-    shown = [k for k in (*SUMMARY_KEYS, "relocations", *PATH_KEYS) if k in keys]
+    shown = [k for k in metrics.keys("compare") if k in keys]
     for k in shown:
         table.add_column(k, justify="right")
     for m in methods:

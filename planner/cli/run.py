@@ -40,8 +40,6 @@ from vehicle_io.ports import free_udp_ports
 from vehicle_io.signing import read_key
 
 SCORES_FILE = "scores.rrd"
-RUN_KEYS = ("rmse", "l2_error", "inside_count", "inside_intensity", "uploads",
-            "mission_time_s", "latency_p50_ms", "latency_p99_ms")
 
 
 def add_parser(sub) -> None:
@@ -394,7 +392,7 @@ def run_table(per_agent: list[dict[str, float]], team: dict[str, float]):
     from rich.table import Table
 
     t = Table(title="flight")
-    keys = ("uploads", "mission_time_s", "latency_p50_ms", "latency_p99_ms")
+    keys = metrics.keys("flight")
     t.add_column("agent")
     for k in keys:
         t.add_column(k, justify="right")

@@ -43,10 +43,7 @@ class AgentRecord:
         }
 
 
-# Team totals; every other figure is averaged over the agents.
-SUMMED = frozenset({"inside_count", "inside_intensity", "measurements", "relocations",
-                    "uploads", "path_exposure", "time_above_s", "distance", "order_changes",
-                    "detours"})
+SUMMED = metrics.SUMMED  # team totals; every other figure is averaged over the agents
 
 
 def team_figures(per_agent: list[dict[str, float]]) -> dict[str, float]:

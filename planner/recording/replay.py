@@ -44,8 +44,7 @@ from planner.scenario.grid import Grid
 TOLERANCE = 1e-9  # files of older versions logged the float64 image, not a digest
 TESTED_RERUN = ((0, 46), (0, 47))  # [from, to) (major, minor) releases
 # Metrics the table gets from elsewhere (the record's own fields or the gp row).
-_FIXED_METRICS = {"rmse", "l2_error", "inside_count", "inside_intensity", "relocations",
-                  "measurements", "peers_met", "relocation_failures"}
+_FIXED_METRICS = frozenset(metrics.keys("replay"))
 
 
 class ReplayError(Exception):
