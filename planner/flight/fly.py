@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -140,6 +141,9 @@ class Planner:
     track_flushed: float = 0.0
     streams_asked: float = 0.0  # when the telemetry streams were last asked for
     reconnects_seen: int = 0  # TCP reconnects of the link already answered
+    # Seconds, on the clock the vehicle's receive times use (vehicle_io stamps messages
+    # with time.monotonic): a test gives its own, so timing logic runs without sleeping.
+    clock: Callable[[], float] = time.monotonic
 
     def __post_init__(self) -> None:
         s, o = self.scenario, self.options
@@ -242,7 +246,7 @@ class Planner:
                 if attempt == UPLOAD_ATTEMPTS:
                     raise GphtError(f"mission upload failed {attempt} times: {exc}") from None
         self.on_board = list(items)
-        accepted = time.monotonic()
+        accepted = self.clock()
         latency = None if since is None else (accepted - since) * 1e3
         self.uploads.append(Upload(accepted, points.copy(), list(items)))
         record(outcome, latency)
@@ -344,7 +348,7 @@ class Planner:
                 self.pending.pop(0)
                 continue
             tag = self.nearest_reading(head.point, head.event)
-            if tag is None and time.monotonic() < head.deadline:
+            if tag is None and self.clock() < head.deadline:
                 break  # wait: its reading may still be on the way
             self.pending.pop(0)
             slot = self.slot_of(head.point)
@@ -556,7 +560,7 @@ class Planner:
     def log_track(self, force: bool = False) -> None:
         """Write the positions reported since the last call to the store's track, about
         once a second: the scores of a flight whose simulator knows no field use it."""
-        now = time.monotonic()
+        now = self.clock()
         if not force and now - self.track_flushed < TRACK_FLUSH_S:
             return
         self.track_flushed = now
@@ -572,12 +576,12 @@ class Planner:
         (a vehicle that rebooted or a link that was re-established has forgotten them)."""
         v = self.vehicle
         assert v is not None
-        age = v.telemetry.heartbeat_age()
+        age = v.telemetry.heartbeat_age(self.clock())
         if not self.link_down and age > LINK_TIMEOUT_S:
-            self.link_down = time.monotonic() - age
+            self.link_down = self.clock() - age
             self.event("link", f"no heartbeat for {age:.1f} s")
         elif self.link_down and age < LINK_TIMEOUT_S:
-            self.event("link", f"back after {time.monotonic() - self.link_down:.1f} s")
+            self.event("link", f"back after {self.clock() - self.link_down:.1f} s")
             self.link_down = None
             self.ask_streams()
         elif not self.link_down and self.streams_stale():
@@ -591,7 +595,7 @@ class Planner:
     def streams_stale(self) -> bool:
         assert self.vehicle is not None
         t = self.vehicle.telemetry
-        now = time.monotonic()
+        now = self.clock()
         if now - self.streams_asked < STREAM_STALE_S:
             return False
         if self.vehicle.link.reconnects != self.reconnects_seen:
@@ -601,7 +605,7 @@ class Planner:
 
     def ask_streams(self) -> None:
         assert self.vehicle is not None
-        self.streams_asked = time.monotonic()
+        self.streams_asked = self.clock()
         try:
             self.vehicle.request_rates(DEFAULT_RATES_HZ)
         except VehicleIOError as exc:
@@ -636,10 +640,10 @@ class Planner:
             # reading history where it can, so the next window does not send it back;
             # and give their reached events, which may still be on the way, a moment.
             passed = last.points[:max(0, seq - first)]
-            self.measure_passed(passed, time.monotonic())
+            self.measure_passed(passed, self.clock())
             if self.done:
                 return
-            now = time.monotonic()
+            now = self.clock()
             if any(self.slot_of(p) is not None for p in passed):
                 if self.refill_since is None:
                     self.refill_since = now
@@ -651,7 +655,7 @@ class Planner:
         if left:
             self.ahead_since = None
             return
-        now = time.monotonic()
+        now = self.clock()
         if self.ahead_since is None:
             self.ahead_since = now
         elif now - self.ahead_since > AHEAD_GRACE_S:
