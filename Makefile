@@ -19,11 +19,11 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/gpht run --config missions/paper.toml
 
-# The tiers but SITL in parallel (most tests wait on processes and sockets, so three
-# workers on two cores pay), then the SITL tests alone: PX4's simulator runs against the
-# clock and starves beside other work.
+# The tiers but SITL in two parallel workers (most tests wait on processes and sockets;
+# three made the timing-sensitive flights miss on two cores), then the SITL tests alone:
+# PX4's simulator runs against the clock and starves beside other work.
 test: lint viewer-deps
-	$(BIN)/pytest -q -n 3 -m "not sitl"
+	$(BIN)/pytest -q -n 2 --dist loadgroup -m "not sitl"
 	$(BIN)/pytest -q -m sitl
 
 # Only the SITL tests, and a missing SITL fails them (docs/sitl.md says how to build it).

@@ -25,7 +25,8 @@ from vehicle_io.client import Vehicle
 from vehicle_io.geodesy import GeoFrame
 from vehicle_io.mav import mavlink
 
-pytestmark = pytest.mark.stub
+# Its last test reads the counters the fuzz tests before it left on one stub: one worker.
+pytestmark = [pytest.mark.stub, pytest.mark.xdist_group("fuzz_stub")]
 
 CONFIG = REPO / "missions" / "paper.toml"
 EXAMPLES = 120
