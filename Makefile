@@ -20,11 +20,12 @@ run: $(STAMP)
 	$(BIN)/gpht run --config missions/paper.toml
 
 # The tiers but SITL in two parallel workers (most tests wait on processes and sockets;
-# three made the timing-sensitive flights miss on two cores), then the SITL tests alone:
-# PX4's simulator runs against the clock and starves beside other work.
+# three made the timing-sensitive flights miss on two cores), then alone the tests whose
+# figures move with the load (`serial`) and the SITL tests: PX4's simulator runs against
+# the clock and starves beside other work.
 test: lint viewer-deps
-	$(BIN)/pytest -q -n 2 --dist loadgroup -m "not sitl"
-	$(BIN)/pytest -q -m sitl
+	$(BIN)/pytest -q -n 2 --dist loadgroup -m "not sitl and not serial"
+	$(BIN)/pytest -q -m "sitl or serial"
 
 # Only the SITL tests, and a missing SITL fails them (docs/sitl.md says how to build it).
 test-sitl: $(STAMP)

@@ -16,7 +16,9 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.flight
+# Its figure (points re-flown through a lossy, reordering link) moves with the machine's
+# load: it runs alone, after the parallel tiers.
+pytestmark = [pytest.mark.flight, pytest.mark.serial]
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = """
