@@ -285,14 +285,15 @@ class Vehicle:
         ArduCopter: see `until_accepted`. While SYS_STATUS says the pre-arm checks fail,
         nothing is sent (as a ground station waits for "ready to fly")."""
         deadline = time.monotonic() + timeout
-
-        def send() -> None:
-            self.await_prearm(deadline)
-            self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-
-        self.until_accepted(send, deadline, lambda: f"armable within {timeout:g} s")
+        self.until_accepted(lambda: self._arm_once(deadline), deadline,
+                            lambda: f"armable within {timeout:g} s")
         if wait:
             self.wait_until(lambda t: t.armed, 10.0, "armed")
+
+    def _arm_once(self, deadline: float) -> None:
+        """One arming command, once SYS_STATUS no longer says it would be refused."""
+        self.await_prearm(deadline)
+        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
 
     def await_prearm(self, deadline: float) -> None:
         """Wait while SYS_STATUS reports the pre-arm checks failing, until shortly before
@@ -355,8 +356,7 @@ class Vehicle:
             if ap.takeoff_mode and self.telemetry.mode_role != ap.takeoff_mode:
                 self.set_mode(ap.takeoff_mode)
             if not self.telemetry.armed:
-                self.await_prearm(deadline)
-                self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+                self._arm_once(deadline)
                 self.wait_until(lambda t: t.armed, 10.0, "armed")
             if ap.takeoff_alt_param:
                 self.command(mavlink.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, NAN)
