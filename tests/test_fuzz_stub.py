@@ -20,8 +20,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from planner.scenario import load
+from sim_stub.personality import ARDUPILOT
 from sim_stub.testing import REPO, StubProcess
 from vehicle_io.client import Vehicle
+from vehicle_io.errors import MissionRejectedError
 from vehicle_io.geodesy import GeoFrame
 from vehicle_io.mav import mavlink
 
@@ -47,14 +49,15 @@ PARAMS = ["WPNAV_SPEED", "WPNAV_ACCEL", "WPNAV_SPEED_UP", "WPNAV_RADIUS", "PILOT
 
 
 class Sender:
-    """Packs messages as a ground station (250/191) and sends them to the stub."""
+    """Packs messages as a second ground station (251/191, not gpht's 250) and sends
+    them to the stub, so that its answers are not taken for the checking client's."""
 
     def __init__(self, port: int) -> None:
         self.port = port
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.setblocking(False)
-        self.mav = mavlink.MAVLink(None, 250, 191)
+        self.mav = mavlink.MAVLink(None, 251, 191)
 
     def raw(self, data: bytes) -> None:
         self.sock.sendto(data, ("127.0.0.1", self.port))
@@ -98,11 +101,23 @@ def _counters(output: str, sysid: int = 1) -> dict[str, int]:
 
 
 def _alive(s: StubProcess) -> None:
-    """A normal client can still connect (HEARTBEAT request) and download the mission."""
+    """A normal client can still connect (HEARTBEAT request) and download the mission.
+
+    A fuzzed MISSION_COUNT may have left an upload open for the fuzzing peer. Like
+    ArduPilot, the stub then refuses other clients (MAV_MISSION_DENIED) until that
+    upload times out, so the client waits that long, and no longer."""
     assert s.proc.poll() is None, "".join(s.lines)
     v = Vehicle.connect(f"udpout:127.0.0.1:{s.port}", 1, 5, rates_hz={})
+    deadline = time.monotonic() + ARDUPILOT.upload_timeout_s + 2.0
     try:
-        v.download_mission(timeout=1.0)
+        while True:
+            try:
+                v.download_mission(timeout=1.0)
+                break
+            except MissionRejectedError as e:
+                if e.result != mavlink.MAV_MISSION_DENIED or time.monotonic() > deadline:
+                    raise
+                time.sleep(0.5)
         assert v.telemetry.heartbeat_age() < 2.0
     finally:
         v.close()
@@ -143,7 +158,7 @@ def test_truncated_and_corrupted_frames(stub, which, cut, flip, bits, mode):
 def test_unknown_message_ids(stub, msgid, payload, seq):
     if msgid in mavlink.mavlink_map:
         msgid = 0xFFFFF0  # unused by every dialect
-    header = struct.pack("<BBBBBBBHB", 0xFD, len(payload), 0, 0, seq, 250, 191,
+    header = struct.pack("<BBBBBBBHB", 0xFD, len(payload), 0, 0, seq, 251, 191,
                          msgid & 0xFFFF, msgid >> 16)  # fmt: skip
     stub.sender.raw(header + payload + b"\x00\x00")
 
@@ -230,6 +245,23 @@ def test_a_cut_frame_does_not_swallow_the_next_datagram(stub):
     finally:
         sock.close()
     assert "AUTOPILOT_VERSION" in got
+
+
+def test_an_upload_another_peer_left_open_is_given_up(stub):
+    """A MISSION_COUNT and no items: other clients are refused while that upload is
+    open (ArduPilot's one uploader at a time), and served once it has timed out."""
+    stub.sender.send(mavlink.MAVLink_mission_count_message(1, 1, 3, 0))
+    time.sleep(0.2)
+    v = Vehicle.connect(f"udpout:127.0.0.1:{stub.port}", 1, 5, rates_hz={})
+    try:
+        with pytest.raises(MissionRejectedError) as refused:
+            v.download_mission(timeout=1.0)
+        assert refused.value.result == mavlink.MAV_MISSION_DENIED
+    finally:
+        v.close()
+    started = time.monotonic()
+    _alive(stub)
+    assert time.monotonic() - started > 0.5 * ARDUPILOT.upload_timeout_s
 
 
 def test_still_answers_after_the_fuzz(stub):

@@ -356,8 +356,11 @@ class Vehicle:
             if ap.takeoff_mode and self.telemetry.mode_role != ap.takeoff_mode:
                 self.set_mode(ap.takeoff_mode)
             if not self.telemetry.armed:
+                # The accepted ACK is the proof: both autopilots arm before they answer.
+                # Waiting for an armed HEARTBEAT too could miss it on a lossy link: at a
+                # high speedup the vehicle may disarm itself (idle) before one gets
+                # through, and a refused take-off below re-arms it.
                 self._arm_once(deadline)
-                self.wait_until(lambda t: t.armed, 10.0, "armed")
             if ap.takeoff_alt_param:
                 self.command(mavlink.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, NAN)
             else:
