@@ -8,6 +8,7 @@ or wrongly signed gets through. Bounded example counts, no example database.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import socket
 import time
@@ -167,14 +168,24 @@ def _waiting(v: Vehicle) -> bool:
 
 @pytest.mark.parametrize("client", [KEY], ids=["signed"], indirect=True)
 def test_signed_client_takes_correctly_signed_messages(client):
+    """Of an unsigned, a wrongly signed and a correctly signed reached event, only the
+    last one gets through, and the other two are counted as refused."""
     f, v, key = client
+    v.poll(0.05)
+    before = dataclasses.replace(v.link.signature_stats)  # a copy: the stats count on
+    unsigned = mavlink.MAVLink(None, 1, 1)
+    wrong = mavlink.MAVLink(None, 1, 1)
+    enable_signing(wrong, bytes(32), link_id=3)
     tx = mavlink.MAVLink(None, 1, 1)
     enable_signing(tx, key, link_id=3)
-    v.poll(0.05)
+    f.send(mavlink.MAVLink_mission_item_reached_message(40).pack(unsigned))
+    f.send(mavlink.MAVLink_mission_item_reached_message(41).pack(wrong))
     f.send(mavlink.MAVLink_mission_item_reached_message(42).pack(tx))
     got: list = []
     deadline = time.monotonic() + 2
     while not got and time.monotonic() < deadline:
         got = [e for e in v.poll(0.1) if isinstance(e, Reached)]
     assert [e.seq for e in got] == [42]
-    assert v.link.signature_stats.total > 0  # the garbage with signatures was refused
+    after = v.link.signature_stats
+    assert after.unsigned == before.unsigned + 1
+    assert after.bad_signature == before.bad_signature + 1
