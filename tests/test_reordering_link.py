@@ -52,11 +52,6 @@ def flight(cfg: Path, out: Path, *faults: object) -> tuple[int, float, dict]:
     return len(reached), summary["team"]["mission_time_s"], summary
 
 
-# Known failure, kept visible: the target (fewer than 3 points re-flown) held in
-# five runs here and missed in three (3, 6 and 6 re-flown, one of them with the test
-# running alone), so it does not hold reliably yet.
-@pytest.mark.xfail(reason="re-flies 2-6 points on this machine; target < 3 not reliable",
-                   strict=False)
 @pytest.mark.timeout(900)
 def test_reordering_lossy_duplicating_link_refies_few_points(tmp_path):
     cfg = tmp_path / "reorder.toml"

@@ -17,8 +17,10 @@ the rest, so that an autopilot with partial writes (ArduPilot) gets only what ch
 
 Readings are geotagged by vehicle time (`planner.flight.readings`): a point is measured by the
 reading taken nearest to it, wherever the link put it in the stream. A reached point
-with no such reading yet waits up to SETTLE_S for one (a reordering link delivers it
-late), and points the vehicle passed unreported are measured from the history too.
+with no such reading yet waits for one (a reordering link delivers it late, and a
+reading is placed only once the position after it has come): at least SETTLE_S, then
+until the streams have moved on past it, at most SETTLE_MAX_S. Points the vehicle
+passed unreported are measured from the history too.
 """
 
 from __future__ import annotations
@@ -58,7 +60,9 @@ TRANSIENT_RESULTS = (mavlink.MAV_MISSION_OPERATION_CANCELLED, mavlink.MAV_MISSIO
 LINK_TIMEOUT_S = 3.0  # no HEARTBEAT for this long: the link is down (MAVSDK uses 3 s)
 AHEAD_GRACE_S = 1.0  # how long the vehicle must be seen past our next point to act
 NEAR_M = 2.0  # a reading this close to a planned point measures it (or 3 acceptance radii)
-SETTLE_S = 0.25  # how long a reached point waits for its reading (links reorder ~0-80 ms)
+SETTLE_S = 0.25  # a reached point waits at least this long for its reading (links reorder)
+SETTLE_MAX_S = 3.0  # and at most this long, if the streams that would place it stall
+PASSED_LOOKBACK_MS = 3000  # vehicle time before an upload in which a point counts as passed
 WINDOW_REFILL = 4  # top the mission up when this many planned points are left on board
 TRACK_FLUSH_S = 1.0  # how often the reported positions are written to the store
 STREAM_STALE_S = 2.0  # no position for this long while heartbeats come: ask again
@@ -114,7 +118,6 @@ class PendingReach:
 
     event: Reached
     point: np.ndarray
-    deadline: float
 
 
 @dataclass
@@ -224,6 +227,7 @@ class Planner:
         items = v.waypoint_mission(self.mission_points(points),
                                    self.scenario.vehicle["acceptance_m"])
         how = "full"
+        started_ms = v.telemetry.time_boot_ms or 0
         record = lambda outcome, latency=None: self.store.add_upload(  # noqa: E731
             self.plan_version, self.state.step, len(items), outcome, latency, how)
         for attempt in range(1, UPLOAD_ATTEMPTS + 1):
@@ -252,7 +256,19 @@ class Planner:
         record(outcome, latency)
         if latency is not None:
             self.latencies_ms.append(latency)
-        self.set_current(first)
+        # The vehicle flew the old mission during the transfer (seconds, on a lossy
+        # link), and just before it: making a point it passed then current would send it
+        # back. Such a point is measured from the history instead (`watch_progress`),
+        # once its readings are placed.
+        t, since = v.telemetry, started_ms - PASSED_LOOKBACK_MS
+        while first < len(points) and self.tagger.passed_near(
+                points[first], t.position_history, since):
+            first += 1
+        if first == len(points):
+            self.event("set-current", "the vehicle passed every waypoint of the upload "
+                                      "while it went up; not sent")  # fmt: skip
+        else:
+            self.set_current(first)
         self.event("upload", f"{reason}: {len(points) - first} waypoints for "
                              f"{len(self.state.plan)} planned points from measurement "
                              f"{self.state.step}, {outcome} ({how})"
@@ -312,11 +328,28 @@ class Planner:
         or else around the vehicle's clock now."""
         assert self.vehicle is not None
         t = self.vehicle.telemetry
-        at = t.time_boot_ms or 0
-        if ev is not None:
-            stamps = [s.time_boot_ms for s in (ev.reading, ev.position) if s is not None]
-            at = max(stamps, default=at)
-        return self.tagger.nearest(point, t.position_history, t.reading_history, at)
+        return self.tagger.nearest(point, t.position_history, t.reading_history,
+                                   self.vehicle_time(ev))  # fmt: skip
+
+    def vehicle_time(self, ev: Reached | None) -> int:
+        """The vehicle time of reached event `ev` (of the newest sample received before
+        it), or else the vehicle's clock now."""
+        assert self.vehicle is not None
+        at = self.vehicle.telemetry.time_boot_ms or 0
+        if ev is None:
+            return at
+        return max((s.time_boot_ms for s in (ev.reading, ev.position) if s is not None),
+                   default=at)  # fmt: skip
+
+    def gave_up(self, head: PendingReach) -> bool:
+        """Whether reached point `head` has waited long enough for its reading."""
+        assert self.vehicle is not None
+        waited = self.clock() - head.event.received
+        if waited < SETTLE_S:
+            return False
+        t = self.vehicle.telemetry
+        return waited >= SETTLE_MAX_S or self.tagger.settled(
+            t.position_history, t.reading_history, self.vehicle_time(head.event))
 
     def on_reached(self, ev: Reached) -> None:
         """A measurement point reached: queue it for its reading (`resolve`).
@@ -332,12 +365,12 @@ class Planner:
             return
         if any(np.array_equal(p.point, planned) for p in self.pending):
             return  # the same point reached again (a repeated event)
-        self.pending.append(PendingReach(ev, planned, ev.received + SETTLE_S))
+        self.pending.append(PendingReach(ev, planned))
         self.resolve()
 
     def resolve(self) -> None:
         """Measure the queued reached points, oldest first, as their readings come: a
-        point waits for its reading until its deadline, then is flown again later.
+        point waits for its reading (`gave_up`), then is flown again later.
         Points before it in the plan were passed unreported (their events lost): each is
         measured from the history if a reading near it is there, and otherwise stays in
         the plan until `watch_progress` sends the vehicle back for it."""
@@ -348,7 +381,7 @@ class Planner:
                 self.pending.pop(0)
                 continue
             tag = self.nearest_reading(head.point, head.event)
-            if tag is None and self.clock() < head.deadline:
+            if tag is None and not self.gave_up(head):
                 break  # wait: its reading may still be on the way
             self.pending.pop(0)
             slot = self.slot_of(head.point)
@@ -639,7 +672,10 @@ class Planner:
             # Points it passed unreported come first in the plan: measure them from the
             # reading history where it can, so the next window does not send it back;
             # and give their reached events, which may still be on the way, a moment.
-            passed = last.points[:max(0, seq - first)]
+            # The point it is flying to counts too: it may be reached already, its event
+            # and its MISSION_CURRENT still on the way, and a window starting with it
+            # would send the vehicle back.
+            passed = last.points[:max(0, seq - first) + 1]
             self.measure_passed(passed, self.clock())
             if self.done:
                 return

@@ -27,7 +27,12 @@ from vehicle_io.geodesy import GeoFrame
 from vehicle_io.geotag import History, position_at
 
 MAX_GAP_MS = 1500  # interpolate only between position samples this close in vehicle time
-RECENT_MS = 15_000  # candidates: readings this close in vehicle time to the moment asked
+# Candidates: readings this close in vehicle time to the moment asked. Wide, because a
+# point passed unreported (its reached event lost, and maybe the next one too) is
+# measured from the history when a later event comes, legs of 10-20 s later; any
+# reading taken near a point measures it, since the field does not change.
+RECENT_MS = 120_000
+SETTLED_MS = 1000  # the streams this far past a moment: its readings have been placed
 
 
 @dataclass(frozen=True)
@@ -105,6 +110,26 @@ class Tagger:
             return Tagged(xj, yj, value, int(round(tj)), dj)
         return Tagged(float(x[j]), float(y[j]), float(value), times[i], float(d[j]))
 
+    def settled(self, positions: History, readings: History, at_ms: int) -> bool:
+        """Whether the samples that could place a reading taken around vehicle time
+        `at_ms` have come: positions (and, with a real sensor, readings) SETTLED_MS past
+        it. Until then a missing reading may only be late (a reordering link)."""
+        later = at_ms + SETTLED_MS
+        if not positions.after(later):
+            return False
+        return self.virtual_field is not None or bool(readings.after(later))
+
+    def passed_near(self, point: np.ndarray, positions: History, since_ms: int) -> bool:
+        """Whether the vehicle's reported track since vehicle time `since_ms` came within
+        `near_m` of `point` (domain units), on a leg between two position samples."""
+        track = positions.after(since_ms)
+        if not track:
+            return False
+        lat = np.array([p.lat for p in track])
+        lon = np.array([p.lon for p in track])
+        x, y = (np.atleast_1d(c) for c in self.frame.from_geodetic(lat, lon))
+        return track_distance(point, x, y) * self.frame.metres_per_unit <= self.near_m
+
     def use(self, tagged: Tagged) -> None:
         self.used.add(tagged.time_boot_ms)
 
@@ -132,3 +157,15 @@ def closest_approach(point: np.ndarray, x: np.ndarray, y: np.ndarray, t: np.ndar
         if dist < best[3]:
             best = (px, py, float(t[j] + u * (t[k] - t[j])), dist)
     return best
+
+
+def track_distance(point: np.ndarray, x: np.ndarray, y: np.ndarray) -> float:
+    """Distance (domain units) from `point` to the polyline through (x, y)."""
+    if len(x) == 1:
+        return float(np.hypot(x[0] - point[0], y[0] - point[1]))
+    ax, ay, dx, dy = x[:-1], y[:-1], np.diff(x), np.diff(y)
+    length2 = dx * dx + dy * dy
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = ((point[0] - ax) * dx + (point[1] - ay) * dy) / length2
+    u = np.clip(np.nan_to_num(u), 0.0, 1.0)
+    return float(np.min(np.hypot(ax + u * dx - point[0], ay + u * dy - point[1])))
