@@ -672,11 +672,11 @@ class Planner:
             # Points it passed unreported come first in the plan: measure them from the
             # reading history where it can, so the next window does not send it back;
             # and give their reached events, which may still be on the way, a moment.
-            # The point it is flying to counts too: it may be reached already, its event
-            # and its MISSION_CURRENT still on the way, and a window starting with it
-            # would send the vehicle back.
-            passed = last.points[:max(0, seq - first) + 1]
-            self.measure_passed(passed, self.clock())
+            # The point it is flying to too, if a reading near it is there: it may be
+            # reached already, its event and MISSION_CURRENT still on the way, and a
+            # window starting with it would send the vehicle back.
+            passed = last.points[:max(0, seq - first)]
+            self.measure_passed(last.points[:max(0, seq - first) + 1], self.clock())
             if self.done:
                 return
             now = self.clock()
@@ -703,7 +703,11 @@ class Planner:
             self.event("gap", f"vehicle at item {t.mission_seq}"
                               f"{' (complete)' if complete else ''} with "
                               f"{len(self.state.plan)} points unmeasured; flying back")
+            at_end = t.mission_seq >= waypoint_seq(v.autopilot, last.count - 1)
             self.upload("catch up")
+            if at_end and t.mode == v.autopilot.mode_name("hold"):
+                # PX4 holds (AUTO.LOITER) at the end of its mission: fly the new one.
+                self.retry(v.start_mission, done=lambda: t.mode_role == "mission")
 
     def measure_passed(self, points: np.ndarray, since: float) -> None:
         """Measure the given planned points, still in the plan, that have a reading near
