@@ -241,3 +241,47 @@ def test_bad_key_file_is_one_line_exit_2(parity_config, tmp_path):
         r = gpht(*cmd, "--signing-key", bad, "--out", tmp_path / "o")
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
         assert "not a key" not in r.stderr
+
+
+def _children(pid: int) -> list[int]:
+    with open(f"/proc/{pid}/task/{pid}/children") as f:
+        return [int(c) for c in f.read().split()]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(") ")[1][0] != "Z"  # a zombie has exited
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux's /proc and prctl")
+@pytest.mark.timeout(120)
+def test_a_run_killed_outright_leaves_no_process(parity_config, tmp_path):
+    """SIGKILL to `gpht run` (a test's timeout does that) gives it no chance to stop its
+    stub and planners: they end by themselves (parent-death signal)."""
+    import os
+    import signal
+    import time
+
+    run = subprocess.Popen([*GPHT, "run", "--config", str(parity_config), "--speedup", "2",
+                            "--out", str(tmp_path / "run"), "--rerun", "off"],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        kids: list[int] = []
+        while len(kids) < 3 and time.monotonic() < deadline:  # the stub and 2 planners
+            time.sleep(0.2)
+            kids = _children(run.pid)
+        assert len(kids) == 3, kids
+    finally:
+        os.kill(run.pid, signal.SIGKILL)
+        run.wait()
+    deadline = time.monotonic() + 30
+    while any(map(_alive, kids)) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    left = [k for k in kids if _alive(k)]
+    for k in left:  # do not leave them to the next test either
+        os.kill(k, signal.SIGKILL)
+    assert not left, f"still running after their parent was killed: {left}"

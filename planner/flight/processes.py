@@ -2,11 +2,14 @@
 
 Every process started here is tracked in a `ProcessGroup`, and `stop_all` ends each one
 by its own pid (SIGTERM, then SIGKILL after a grace period), so that Ctrl-C or a failure
-never leaves a stub or a planner behind.
+never leaves a stub or a planner behind. On Linux each child also asks the kernel for a
+SIGTERM when its parent dies, so that a `gpht run` killed outright (SIGKILL, as a test's
+timeout does) does not leave them either.
 """
 
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import subprocess
@@ -22,6 +25,14 @@ from pathlib import Path
 # HoughCircles likewise: one thread used a quarter less CPU per call and was faster.
 SINGLE_THREADED = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
                    "OPENCV_FOR_THREADS_NUM": "1"}
+
+
+PR_SET_PDEATHSIG = 1  # prctl(2)
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGTERM when the parent process dies (Linux only)."""
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def gpht_command(*args: object) -> list[str]:
@@ -47,7 +58,8 @@ class ProcessGroup:
         with open(log, "w") as out:
             p = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, text=True,
                                  stdin=subprocess.DEVNULL, env={**child_env(), **(env or {})},
-                                 cwd=cwd)
+                                 cwd=cwd,
+                                 preexec_fn=_die_with_parent if sys.platform == "linux" else None)
         self.procs.append(p)
         return p
 
