@@ -3,16 +3,18 @@ arrival, so that a message that came late, out of order or twice takes its true 
 
 A real sensor streams at its own rate; a reading is placed where the vehicle was when it
 was taken, by interpolating the position history at the reading's vehicle time
-(`History.position_at`). Samples of one vehicle clock only: the caller clears the
+(`positions_at`). Samples of one vehicle clock only: the caller clears the
 histories when the autopilot reboots (its clock starts again from zero).
 """
 
 from __future__ import annotations
 
 import bisect
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Generic, Protocol, TypeVar
+
+import numpy as np
 
 
 class Stamped(Protocol):
@@ -59,6 +61,11 @@ class History(Generic[S]):
         """Samples strictly later than vehicle time `t_ms`."""
         return self._items[bisect.bisect_right(self._times, t_ms):]
 
+    def between(self, lo_ms: int, hi_ms: int) -> list[S]:
+        """Samples with vehicle time in [lo_ms, hi_ms]."""
+        return self._items[bisect.bisect_left(self._times, lo_ms):
+                           bisect.bisect_right(self._times, hi_ms)]
+
     def around(self, t_ms: int) -> tuple[S | None, S | None]:
         """The latest sample at or before `t_ms` and the earliest at or after it."""
         i = bisect.bisect_left(self._times, t_ms)
@@ -83,19 +90,48 @@ class Fix:
     time_boot_ms: int
 
 
-def position_at(positions: History, t_ms: int, max_gap_ms: int) -> Fix | None:
-    """The position at vehicle time `t_ms`, linear between the samples around it.
+@dataclass(frozen=True)
+class Fixes:
+    """Where the vehicle was at several vehicle times: arrays, `ok` False where unknown."""
 
-    None when no sample lies within `max_gap_ms` on both sides (or exactly at `t_ms`):
-    we never extrapolate, since a vehicle turning at a waypoint leaves straight lines
-    quickly. Positions carry `lat`, `lon`, `rel_alt` and `time_boot_ms`."""
-    a, b = positions.around(t_ms)
-    if a is not None and a is b:
-        return Fix(a.lat, a.lon, a.rel_alt, t_ms)
-    if a is None or b is None:
+    lat: np.ndarray
+    lon: np.ndarray
+    rel_alt: np.ndarray
+    ok: np.ndarray
+
+
+def positions_at(positions: History, t_ms: Sequence[int] | np.ndarray,
+                 max_gap_ms: int) -> Fixes:
+    """The positions at vehicle times `t_ms`, each linear between the samples around it.
+
+    Unknown (`ok` False) where no sample lies within `max_gap_ms` on both sides (or
+    exactly at the time): we never extrapolate, since a vehicle turning at a waypoint
+    leaves straight lines quickly. Positions carry `lat`, `lon`, `rel_alt` and
+    `time_boot_ms`."""
+    t = np.asarray(t_ms, dtype=np.int64)
+    samples = (positions.between(int(t.min()) - max_gap_ms, int(t.max()) + max_gap_ms)
+               if len(t) else [])  # fmt: skip
+    n = len(samples)
+    if n == 0:
+        nan = np.full(len(t), np.nan)
+        return Fixes(nan, nan.copy(), nan.copy(), np.zeros(len(t), dtype=bool))
+    pt = np.fromiter((p.time_boot_ms for p in samples), np.int64, n)
+    cols = [np.fromiter((getattr(p, k) for p in samples), float, n)
+            for k in ("lat", "lon", "rel_alt")]
+    i = np.searchsorted(pt, t, side="left")
+    b = np.minimum(i, n - 1)
+    a = np.maximum(i - 1, 0)
+    exact = (i < n) & (pt[b] == t)
+    ok = exact | ((i > 0) & (i < n) & (t - pt[a] <= max_gap_ms) & (pt[b] - t <= max_gap_ms))
+    span = np.where(pt[b] > pt[a], pt[b] - pt[a], 1)
+    w = np.where(exact, 1.0, np.clip((t - pt[a]) / span, 0.0, 1.0))
+    lat, lon, alt = (np.where(ok, c[a] + w * (c[b] - c[a]), np.nan) for c in cols)
+    return Fixes(lat, lon, alt, ok)
+
+
+def position_at(positions: History, t_ms: int, max_gap_ms: int) -> Fix | None:
+    """The position at one vehicle time (see `positions_at`), or None if unknown."""
+    f = positions_at(positions, [t_ms], max_gap_ms)
+    if not f.ok[0]:
         return None
-    if t_ms - a.time_boot_ms > max_gap_ms or b.time_boot_ms - t_ms > max_gap_ms:
-        return None
-    w = (t_ms - a.time_boot_ms) / (b.time_boot_ms - a.time_boot_ms)
-    return Fix(a.lat + w * (b.lat - a.lat), a.lon + w * (b.lon - a.lon),
-               a.rel_alt + w * (b.rel_alt - a.rel_alt), t_ms)
+    return Fix(float(f.lat[0]), float(f.lon[0]), float(f.rel_alt[0]), t_ms)

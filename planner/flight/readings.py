@@ -3,7 +3,7 @@
 A sensor streams at its own rate, and the link may deliver its readings late, out of
 order, twice or not at all. So a planned point is measured by the reading taken nearest
 to it, placed where the vehicle was at the reading's vehicle time (the position history
-interpolated there, `vehicle_io.geotag.position_at`), among the readings near the moment
+interpolated there, `vehicle_io.geotag.positions_at`), among the readings near the moment
 asked about (in vehicle time) that no other point used. Nothing depends on arrival
 order: a reading that comes after the MISSION_ITEM_REACHED it belongs to is found the
 same way, a second copy is the same
@@ -18,13 +18,13 @@ enough would have read it.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from vehicle_io.geodesy import GeoFrame
-from vehicle_io.geotag import History, position_at
+from vehicle_io.geotag import History, positions_at
 
 MAX_GAP_MS = 1500  # interpolate only between position samples this close in vehicle time
 # Candidates: readings this close in vehicle time to the moment asked. Wide, because a
@@ -68,47 +68,35 @@ class Tagger:
         self.virtual_field = virtual_field
         self.used: set[int] = set()  # vehicle times of the readings used
 
-    def candidates(self, positions: History, readings: History,
-                   at_ms: int) -> Iterable[tuple[int, float | None]]:
-        """(vehicle time, value) of the unused readings within RECENT_MS of `at_ms`; with
-        the virtual sensor the value is computed later, where the reading is placed."""
-        since, until = at_ms - RECENT_MS, at_ms + RECENT_MS
-        if self.virtual_field is not None:
-            return ((p.time_boot_ms, None) for p in positions.after(since)
-                    if p.time_boot_ms <= until and p.time_boot_ms not in self.used)
-        return ((r.time_boot_ms, r.value) for r in readings.after(since)
-                if r.time_boot_ms <= until and r.time_boot_ms not in self.used)
-
     def nearest(self, point: np.ndarray, positions: History, readings: History,
                 at_ms: int) -> Tagged | None:
         """The reading taken nearest to `point` (domain units), within `near_m`, among
-        those taken around vehicle time `at_ms`."""
-        times, values = [], []
-        for t, v in self.candidates(positions, readings, at_ms):
-            times.append(t)
-            values.append(v)
-        if not times:
+        the unused ones taken within RECENT_MS of vehicle time `at_ms`. With the virtual
+        sensor the position samples are the readings, valued where they are placed."""
+        source = positions if self.virtual_field is not None else readings
+        samples = [r for r in source.between(at_ms - RECENT_MS + 1, at_ms + RECENT_MS)
+                   if r.time_boot_ms not in self.used]  # fmt: skip
+        if not samples:
             return None
-        fixes = [position_at(positions, t, MAX_GAP_MS) for t in times]
-        keep = [i for i, f in enumerate(fixes) if f is not None]
-        if not keep:
+        times = np.array([r.time_boot_ms for r in samples], dtype=np.int64)
+        fixes = positions_at(positions, times, MAX_GAP_MS)
+        keep = np.nonzero(fixes.ok)[0]
+        if not len(keep):
             return None
-        lat = np.array([fixes[i].lat for i in keep])
-        lon = np.array([fixes[i].lon for i in keep])
-        x, y = (np.atleast_1d(c) for c in self.frame.from_geodetic(lat, lon))
+        x, y = (np.atleast_1d(c) for c in self.frame.from_geodetic(fixes.lat[keep],
+                                                                     fixes.lon[keep]))
         d = np.hypot(x - point[0], y - point[1]) * self.frame.metres_per_unit
         j = int(np.argmin(d))
         if d[j] > self.near_m:
             return None
-        i = keep[j]
-        value = values[i]
-        if value is None:
-            assert self.virtual_field is not None
-            t = np.array([times[k] for k in keep], dtype=float)
+        if self.virtual_field is not None:
+            t = times[keep].astype(float)
             xj, yj, tj, dj = closest_approach(point, x, y, t, j, self.frame.metres_per_unit)
             value = float(self.virtual_field(np.array([xj, yj])))
             return Tagged(xj, yj, value, int(round(tj)), dj)
-        return Tagged(float(x[j]), float(y[j]), float(value), times[i], float(d[j]))
+        reading = samples[int(keep[j])]
+        return Tagged(float(x[j]), float(y[j]), float(reading.value), reading.time_boot_ms,
+                      float(d[j]))  # fmt: skip
 
     def settled(self, positions: History, readings: History, at_ms: int) -> bool:
         """Whether the samples that could place a reading taken around vehicle time
