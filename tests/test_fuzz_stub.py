@@ -117,7 +117,7 @@ def _alive(s: StubProcess) -> None:
             except MissionRejectedError as e:
                 if e.result != mavlink.MAV_MISSION_DENIED or time.monotonic() > deadline:
                     raise
-                time.sleep(0.5)
+                v.wait_until(lambda _t: False, 0.5, "", quiet=True)  # reading, not sleeping
         assert v.telemetry.heartbeat_age() < 2.0
     finally:
         v.close()
