@@ -41,7 +41,7 @@ from typing import Any
 
 from .autopilot import Autopilot
 from .commands import CommandTx, ParamSetTx
-from .errors import CommandError, VehicleIOError
+from .errors import CommandError, NotReachedError, VehicleIOError
 from .items import MissionItem, build_waypoint_mission, changed_span
 from .link import AUTOPILOT_COMPONENT, DEFAULT_SOURCE_COMPONENT, DEFAULT_SOURCE_SYSTEM, Link
 from .mav import mavlink
@@ -195,7 +195,7 @@ class Vehicle:
             if remaining <= 0:
                 if quiet:
                     return
-                raise VehicleIOError(
+                raise NotReachedError(
                     f"system {self.target_system}: {what} not reached within {timeout:g} s"
                 )
             msg = self.link.recv(min(remaining, 0.1))

@@ -24,6 +24,10 @@ class WrongSystemIdError(NoHeartbeatError):
     """Heartbeats arrived, but only from other system ids than the target."""
 
 
+class NotReachedError(VehicleIOError):
+    """A state waited for (a mode, armed, an altitude) did not show within the timeout."""
+
+
 class CommandError(VehicleIOError):
     """A COMMAND_LONG/COMMAND_INT that was refused or never acknowledged.
 

@@ -43,7 +43,7 @@ from planner.flight.store import Store
 from planner.recording.rerun_log import AgentLogger
 from planner.scenario import Scenario, field_of, homes, initial_plans
 from vehicle_io.client import Vehicle
-from vehicle_io.errors import CommandError, MissionRejectedError, VehicleIOError
+from vehicle_io.errors import CommandError, MissionRejectedError, NotReachedError, VehicleIOError
 from vehicle_io.geodesy import GeoFrame
 from vehicle_io.items import MissionItem, waypoint_seq
 from vehicle_io.mav import mavlink
@@ -528,7 +528,8 @@ class Planner:
                        done=lambda: v.telemetry.in_air)
             self.event("takeoff", f"at {self.altitude:g} m")
         self.upload(reason)
-        self.retry(v.start_mission, done=lambda: v.telemetry.mode_role == "mission")
+        self.retry(v.start_mission, done=lambda: v.telemetry.mode_role == "mission",
+                   unseen=True)
         # The scenario's speed, not the autopilot's default (5 m/s on PX4, 10 on
         # ArduCopter): mission times then compare across vehicles and the simulator.
         try:
@@ -536,17 +537,22 @@ class Planner:
         except CommandError as exc:
             self.event("speed", f"cruise speed not set: {exc}")
 
-    def retry(self, action, done, attempts: int = COMMAND_ATTEMPTS) -> None:
+    def retry(self, action, done, attempts: int = COMMAND_ATTEMPTS,
+              unseen: bool = False) -> None:
         """Run a command sequence again when its acknowledgement never came (a lossy
-        link), unless `done()` shows it took effect anyway; a refusal is final."""
+        link), unless `done()` shows it took effect anyway; a refusal is final. With
+        `unseen`, also when the state it asked for did not show in time (a busy
+        autopilot: PX4 SITL on a loaded machine was seen taking over 5 s for a mode)."""
         for attempt in range(1, attempts + 1):
             try:
                 action()
                 return
-            except CommandError as exc:
+            except (CommandError, NotReachedError) as exc:
                 if done():
                     return  # the command got through; only its ACK was lost
-                if exc.result is not None or attempt == attempts:
+                refused = isinstance(exc, CommandError) and exc.result is not None
+                if refused or attempt == attempts or (not unseen and not
+                                                      isinstance(exc, CommandError)):
                     raise
                 self.event("retry", f"{exc}; attempt {attempt + 1}")
 
@@ -707,7 +713,8 @@ class Planner:
             self.upload("catch up")
             if at_end and t.mode == v.autopilot.mode_name("hold"):
                 # PX4 holds (AUTO.LOITER) at the end of its mission: fly the new one.
-                self.retry(v.start_mission, done=lambda: t.mode_role == "mission")
+                self.retry(v.start_mission, done=lambda: t.mode_role == "mission",
+                           unseen=True)
 
     def measure_passed(self, points: np.ndarray, since: float) -> None:
         """Measure the given planned points, still in the plan, that have a reading near
