@@ -256,7 +256,14 @@ def _alive(pid: int) -> bool:
         return False
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux's /proc and prctl")
+def _proc_children_known() -> bool:
+    import os
+
+    return os.path.exists(f"/proc/{os.getpid()}/task/{os.getpid()}/children")
+
+
+@pytest.mark.skipif(not _proc_children_known(),
+                    reason="needs Linux's /proc/PID/task/PID/children (and prctl)")
 @pytest.mark.timeout(120)
 def test_a_run_killed_outright_leaves_no_process(parity_config, tmp_path):
     """SIGKILL to `gpht run` (a test's timeout does that) gives it no chance to stop its
