@@ -10,7 +10,7 @@ import pytest
 
 from planner.flight.readings import Tagger
 from vehicle_io.geodesy import GeoFrame
-from vehicle_io.geotag import History, position_at
+from vehicle_io.geotag import History, positions_at
 from vehicle_io.telemetry import Position, SensorReading
 
 pytestmark = pytest.mark.unit
@@ -89,7 +89,7 @@ def test_virtual_sensor_samples_the_closest_approach_between_samples():
 def test_position_is_interpolated_and_never_extrapolated():
     pos = track()
     h = history(pos, range(len(pos)))
-    mid = position_at(h, 1100, max_gap_ms=500)
-    assert mid is not None and mid.lon == pytest.approx((pos[0].lon + pos[1].lon) / 2)
-    assert position_at(h, pos[-1].time_boot_ms + 10, max_gap_ms=500) is None
-    assert position_at(h, 1100, max_gap_ms=50) is None  # samples too far apart
+    mid = positions_at(h, [1100], max_gap_ms=500)
+    assert mid.ok[0] and mid.lon[0] == pytest.approx((pos[0].lon + pos[1].lon) / 2)
+    assert not positions_at(h, [pos[-1].time_boot_ms + 10], max_gap_ms=500).ok[0]
+    assert not positions_at(h, [1100], max_gap_ms=50).ok[0]  # samples too far apart

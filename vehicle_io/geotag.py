@@ -81,16 +81,6 @@ class History(Generic[S]):
 
 
 @dataclass(frozen=True)
-class Fix:
-    """Where the vehicle was at one vehicle time (interpolated)."""
-
-    lat: float
-    lon: float
-    rel_alt: float
-    time_boot_ms: int
-
-
-@dataclass(frozen=True)
 class Fixes:
     """Where the vehicle was at several vehicle times: arrays, `ok` False where unknown."""
 
@@ -127,11 +117,3 @@ def positions_at(positions: History, t_ms: Sequence[int] | np.ndarray,
     w = np.where(exact, 1.0, np.clip((t - pt[a]) / span, 0.0, 1.0))
     lat, lon, alt = (np.where(ok, c[a] + w * (c[b] - c[a]), np.nan) for c in cols)
     return Fixes(lat, lon, alt, ok)
-
-
-def position_at(positions: History, t_ms: int, max_gap_ms: int) -> Fix | None:
-    """The position at one vehicle time (see `positions_at`), or None if unknown."""
-    f = positions_at(positions, [t_ms], max_gap_ms)
-    if not f.ok[0]:
-        return None
-    return Fix(float(f.lat[0]), float(f.lon[0]), float(f.rel_alt[0]), t_ms)

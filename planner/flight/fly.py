@@ -543,17 +543,16 @@ class Planner:
         link), unless `done()` shows it took effect anyway; a refusal is final. With
         `unseen`, also when the state it asked for did not show in time (a busy
         autopilot: PX4 SITL on a loaded machine was seen taking over 5 s for a mode)."""
+        again = (CommandError, NotReachedError) if unseen else (CommandError,)
         for attempt in range(1, attempts + 1):
             try:
                 action()
                 return
-            except (CommandError, NotReachedError) as exc:
+            except again as exc:
                 if done():
                     return  # the command got through; only its ACK was lost
-                refused = isinstance(exc, CommandError) and exc.result is not None
-                if refused or attempt == attempts or (not unseen and not
-                                                      isinstance(exc, CommandError)):
-                    raise
+                if getattr(exc, "result", None) is not None or attempt == attempts:
+                    raise  # a refusal (a NotReachedError has no result)
                 self.event("retry", f"{exc}; attempt {attempt + 1}")
 
     def fly(self) -> None:
@@ -681,8 +680,9 @@ class Planner:
             # The point it is flying to too, if a reading near it is there: it may be
             # reached already, its event and MISSION_CURRENT still on the way, and a
             # window starting with it would send the vehicle back.
-            passed = last.points[:max(0, seq - first)]
-            self.measure_passed(last.points[:max(0, seq - first) + 1], self.clock())
+            behind = max(0, seq - first)
+            passed = last.points[:behind]
+            self.measure_passed(last.points[:behind + 1], self.clock())
             if self.done:
                 return
             now = self.clock()

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.scenario.geometry import project
 from vehicle_io.geodesy import GeoFrame
 from vehicle_io.geotag import History, positions_at
 
@@ -130,30 +131,16 @@ def closest_approach(point: np.ndarray, x: np.ndarray, y: np.ndarray, t: np.ndar
                      metres_per_unit: float) -> tuple[float, float, float, float]:
     """(x, y, time, distance in metres) of the point of the track nearest to `point`, on
     the legs from sample j to its neighbours (samples closer in time than MAX_GAP_MS)."""
-    best = (float(x[j]), float(y[j]), float(t[j]),
-            float(np.hypot(x[j] - point[0], y[j] - point[1]) * metres_per_unit))
-    for k in (j - 1, j + 1):
-        if not 0 <= k < len(x) or abs(t[k] - t[j]) > MAX_GAP_MS:
-            continue
-        dx, dy = x[k] - x[j], y[k] - y[j]
-        length2 = dx * dx + dy * dy
-        if length2 == 0:
-            continue
-        u = float(np.clip(((point[0] - x[j]) * dx + (point[1] - y[j]) * dy) / length2, 0, 1))
-        px, py = float(x[j] + u * dx), float(y[j] + u * dy)
-        dist = float(np.hypot(px - point[0], py - point[1]) * metres_per_unit)
-        if dist < best[3]:
-            best = (px, py, float(t[j] + u * (t[k] - t[j])), dist)
-    return best
+    ks = np.array([k for k in (j - 1, j + 1)
+                   if 0 <= k < len(x) and abs(t[k] - t[j]) <= MAX_GAP_MS] or [j])
+    u, px, py, d = project(point[0], point[1], x[j], y[j], x[ks], y[ks])
+    i = int(np.argmin(d))  # each leg starts at sample j, so none is farther than j
+    return (float(px[i]), float(py[i]), float(t[j] + u[i] * (t[ks[i]] - t[j])),
+            float(d[i] * metres_per_unit))
 
 
 def track_distance(point: np.ndarray, x: np.ndarray, y: np.ndarray) -> float:
     """Distance (domain units) from `point` to the polyline through (x, y)."""
     if len(x) == 1:
         return float(np.hypot(x[0] - point[0], y[0] - point[1]))
-    ax, ay, dx, dy = x[:-1], y[:-1], np.diff(x), np.diff(y)
-    length2 = dx * dx + dy * dy
-    with np.errstate(invalid="ignore", divide="ignore"):
-        u = ((point[0] - ax) * dx + (point[1] - ay) * dy) / length2
-    u = np.clip(np.nan_to_num(u), 0.0, 1.0)
-    return float(np.min(np.hypot(ax + u * dx - point[0], ay + u * dy - point[1])))
+    return float(np.min(project(point[0], point[1], x[:-1], y[:-1], x[1:], y[1:])[3]))

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.scenario.fields import Field, GridField, Sources
+from planner.scenario.geometry import project
 
 FAMILIES = ("sources", "grf", "ridges", "plumes", "mixed")
 GRID_CELLS = 160  # resolution of the generated grid fields, per side
@@ -81,13 +82,6 @@ def _grf(rng: np.random.Generator, x, y, side: float) -> Generated:
     return Generated("grf", GridField(1.0 - sd + sd * z, x, y), beta)
 
 
-def _segment_distance(px, py, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distance of each point to the segment a-b, and where along it (0..1) it is closest."""
-    d = b - a
-    t = np.clip(((px - a[0]) * d[0] + (py - a[1]) * d[1]) / float(d @ d), 0.0, 1.0)
-    return np.hypot(px - a[0] - t * d[0], py - a[1] - t * d[1]), t
-
-
 def _ridges(rng: np.random.Generator, x, y, side: float) -> Generated:
     px, py = _cells(x, y)
     lo, hi = np.array([x[0], y[0]]), np.array([x[1], y[1]])
@@ -98,7 +92,7 @@ def _ridges(rng: np.random.Generator, x, y, side: float) -> Generated:
         angle = rng.uniform(0, np.pi)
         b = a + side * rng.uniform(0.3, 0.9) * np.array([np.cos(angle), np.sin(angle)])
         w = side * rng.uniform(0.02, 0.08)
-        dist, _ = _segment_distance(px, py, a, b)
+        *_, dist = project(px, py, a[0], a[1], b[0], b[1])
         values += rng.uniform(1.3, 2.5) * np.exp(-dist**2 / (2 * w**2))
         widths.append(w)
     return Generated("ridges", GridField(values, x, y), float(np.median(widths)))
@@ -115,7 +109,7 @@ def _plumes(rng: np.random.Generator, x, y, side: float) -> Generated:
         length = side * rng.uniform(0.4, 1.0)
         end = source + length * np.array([np.cos(angle), np.sin(angle)])
         w0, spread = side * rng.uniform(0.01, 0.03), rng.uniform(0.05, 0.2)
-        dist, t = _segment_distance(px, py, source, end)
+        t, _, _, dist = project(px, py, source[0], source[1], end[0], end[1])
         # A Gaussian plume: narrow at the source, widening and fading downwind, with
         # the total across the plume kept as it widens.
         w = w0 + spread * t * length
