@@ -22,7 +22,7 @@ from rerun.chunk import Chunk, RrdReader
 
 from planner.flight.simulate import simulate
 from planner.recording import replay
-from planner.recording.rerun_layout import RUN_KINDS, views
+from planner.recording.rerun_layout import FIELD_LEVELS, RUN_KINDS, views
 from planner.recording.rerun_log import (
     BATCH_STEPS,
     AgentLogger,
@@ -135,18 +135,35 @@ def test_every_plot_and_map_of_the_blueprint_has_data(tmp_path):
             assert f"/agents/{i}/{leaf}" in paths
 
 
-def test_estimate_is_a_float32_field_image_with_a_named_colormap(tmp_path):
-    record(tmp_path, scenario("none", agents=1))
+def test_estimate_is_a_field_image_whose_tooltip_names_the_field(tmp_path):
+    """The estimate and the truth: colour classes on viridis over the field's range,
+    labelled `field VALUE` (the viewer's tooltip), decoding to within half a class."""
+    from matplotlib import colormaps
+
+    rec, _ = record(tmp_path, scenario("none", agents=1))
     chunks = RrdReader(agent_file(tmp_path, 1)).stream().to_chunks()
-    est = next(c for c in chunks if c.entity_path == "/agents/1/estimate")
-    b = est.to_record_batch()
-    fmt = b.column("DepthImage:format")[0].values[0].as_py()
+    parts = [c.to_record_batch() for c in chunks if c.entity_path == "/agents/1/estimate"]
+    image = next(b for b in parts if "SegmentationImage:buffer" in b.schema.names)
+    assert not any("DepthImage:buffer" in b.schema.names for b in parts)
+    fmt = image.column("SegmentationImage:format")[0].values[0].as_py()
     assert (fmt["width"], fmt["height"]) == (24, 24)
-    assert fmt["channel_datatype"] == rr.encodings.ChannelDatatype.F32.value
-    assert b.column("DepthImage:colormap")[0].values[0].as_py() == \
-        rr.components.Colormap.Viridis.value
-    lo, hi = b.column("DepthImage:depth_range")[0].values[0].as_py()
-    assert lo < hi
+    context = next(b for b in parts if "AnnotationContext:context" in b.schema.names)
+    classes = context.column("AnnotationContext:context")[0].values.to_pylist()[0]
+    lo, hi = next(b for b in parts if "GphtScale:range" in b.schema.names) \
+        .column("GphtScale:range")[0].values.to_pylist()
+    assert lo < hi and len(classes) == FIELD_LEVELS
+    last = classes[-1]["class_description"]["info"]
+    assert last["label"] == f"field {hi:.4g}"
+    rgba = last["color"]  # packed 0xRRGGBBAA
+    expect = np.round(np.array(colormaps["viridis"](1.0)[:3]) * 255)
+    assert np.allclose([(rgba >> 24) & 255, (rgba >> 16) & 255, (rgba >> 8) & 255],
+                       expect, atol=1)
+    # What the viewer shows is the estimate to half a class of its range.
+    log = replay.load([agent_file(tmp_path, 1)]).agents[1]
+    shown = log.estimate(log.last_whole_step())
+    assert shown is not None and np.ptp(shown) > 0.1 * (hi - lo)
+    half = 0.5 * (hi - lo) / (FIELD_LEVELS - 1)
+    assert np.max(np.abs(np.clip(rec.agents[0].mean, lo, hi) - shown)) <= half + 1e-9
 
 
 def test_installed_rerun_is_the_release_range_the_reader_is_tested_on(tmp_path):
@@ -173,9 +190,10 @@ def _cut(src: Path, dst: Path, keep: int) -> Path:
     return dst
 
 
-def _planner_like(folder: Path, steps: int) -> list[float]:
+def _planner_like(folder: Path, steps: int, keep_as_written: Path | None = None) -> list[float]:
     """Drive one agent as a planner process does, flushing after every step (so each
-    step is its own chunks in the file); returns the rmse after each step."""
+    step is its own chunks in the file); returns the rmse after each step.
+    `keep_as_written`: where to copy the file as it stands before closing merges it."""
     from planner.core import metrics
     from planner.core.agent import AgentConfig, new_agent, step
     from planner.recording.rerun_log import WorldLogger
@@ -195,12 +213,15 @@ def _planner_like(folder: Path, steps: int) -> list[float]:
             log.log_step(a, step(a, p, float(g(p))), sim_time=2.0 * k)
             log.flush()
             rmse.append(metrics.rmse(truth, a.mean))
+        if keep_as_written is not None:
+            keep_as_written.write_bytes(agent_file(folder, 1).read_bytes())
     return rmse
 
 
 def test_truncated_file_replays_up_to_its_last_whole_step(tmp_path):
-    rmse = _planner_like(tmp_path / "run", STEPS)
-    src = agent_file(tmp_path / "run", 1)
+    # The file as a planner writes it, one step at a time: what a killed one leaves.
+    src = tmp_path / "as-written.rrd"
+    rmse = _planner_like(tmp_path / "run", STEPS, keep_as_written=src)
     size = src.stat().st_size
     lasts = []
     for frac in (0.3, 0.5, 0.7, 0.9, 0.999):
@@ -212,6 +233,30 @@ def test_truncated_file_replays_up_to_its_last_whole_step(tmp_path):
         lasts.append(last)
     # later cuts keep more; early ones lose steps; cutting the footer costs at most one
     assert lasts == sorted(lasts) and 0 < lasts[0] < STEPS - 2 <= lasts[-1]
+
+
+def test_a_planner_file_is_merged_into_few_chunks_when_it_closes(tmp_path):
+    """A planner flushes every step (one chunk per entity per step); closing merges its
+    file, which then replays the same steps and keeps its blueprint."""
+    written = tmp_path / "as-written.rrd"
+    rmse = _planner_like(tmp_path / "run", STEPS, keep_as_written=written)
+    merged = agent_file(tmp_path / "run", 1)
+
+    def temporal_chunks(path: Path) -> dict[str, int]:
+        per: dict[str, int] = {}
+        for c in RrdReader(path).stream().to_chunks():
+            if not c.is_static:
+                per[c.entity_path] = per.get(c.entity_path, 0) + 1
+        return per
+
+    assert max(temporal_chunks(written).values()) >= STEPS - 1
+    assert max(temporal_chunks(merged).values()) <= 3 < STEPS
+    assert merged.stat().st_size < 0.7 * written.stat().st_size
+    assert RrdReader(merged).blueprints()
+    assert not list((tmp_path / "run").glob("*.part"))
+    r = replay.replay(replay.load([tmp_path / "run"]))
+    assert r.mismatches == [] and r.last_whole[1] == STEPS - 1
+    np.testing.assert_array_equal(r.record.agents[0].rmse, rmse)
 
 
 def test_truncated_simulator_recording_still_reads(tmp_path):

@@ -32,6 +32,7 @@ from planner.core import metrics
 from planner.core.gp import IncrementalGP
 from planner.core.record import AgentRecord, RunRecord
 from planner.core.sharing import grid_interpolator
+from planner.recording.rerun_layout import level_values
 from planner.recording.rerun_log import (
     RUN_FILE,
     STEP_ARCHETYPE,
@@ -113,8 +114,8 @@ def _blob_image(buffer_cell: Any, format_cell: Any) -> np.ndarray:
     fmt = format_cell.values[0].as_py()
     w, h = fmt["width"], fmt["height"]
     raw = np.asarray(buffer_cell.values[0].values.to_numpy(zero_copy_only=False), np.uint8)
-    per = len(raw) // (w * h)  # the images we log are float64, float32 or uint8
-    dtype = {8: np.float64, 4: np.float32, 1: np.uint8}[per]
+    per = len(raw) // (w * h)  # the images we log are float64, float32, uint16 or uint8
+    dtype = {8: np.float64, 4: np.float32, 2: np.uint16, 1: np.uint8}[per]
     return raw.view(dtype).reshape(h, w)
 
 
@@ -127,6 +128,9 @@ class AgentLog:
     initial_plan: np.ndarray | None = None
     rows: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)
     estimates: dict[int, tuple[Any, Any]] = field(default_factory=dict)  # decoded lazily
+    # The estimate image's colour classes from step k on (-1: static); older files,
+    # whose estimate was the float image itself, have none.
+    scales: dict[int, tuple[float, float, int]] = field(default_factory=dict)
     metrics: dict[str, dict[int, float]] = field(default_factory=dict)
     summary: dict[str, float] = field(default_factory=dict)  # the driver's, in its order
     summary_step: int = -1  # the step the summary is of
@@ -142,7 +146,12 @@ class AgentLog:
         """The logged image of step k, flattened to test-grid order (None if absent)."""
         if k not in self.estimates:
             return None
-        return from_image(_blob_image(*self.estimates[k])).astype(np.float64)
+        image = from_image(_blob_image(*self.estimates[k])).astype(np.float64)
+        since = [j for j in self.scales if j <= k]
+        if not since:
+            return image
+        lo, hi, levels = self.scales[max(since)]
+        return level_values(image, (lo, hi), levels)
 
 
 @dataclass
@@ -174,6 +183,23 @@ def _read_truth(b) -> np.ndarray | None:
     return None
 
 
+def _read_estimate(a: AgentLog, static: bool, b) -> None:
+    """The estimate images of a chunk (and their colour classes) into `a`."""
+    steps = [-1] * b.num_rows if static else b.column("step").to_pylist()
+    if "GphtScale:range" in b.schema.names:
+        ranges, levels = b.column("GphtScale:range"), b.column("GphtScale:levels")
+        for r, k in enumerate(steps):
+            if ranges[r].is_valid:
+                lo, hi = map(float, _array(ranges[r]))
+                a.scales[k] = (lo, hi, int(_array(levels[r])[0]))
+    for kind in ("SegmentationImage", "DepthImage"):  # DepthImage: older files
+        if f"{kind}:buffer" in b.schema.names:
+            buf, fmt = b.column(f"{kind}:buffer"), b.column(f"{kind}:format")
+            for r, k in enumerate(steps):
+                if buf[r].is_valid:
+                    a.estimates[k] = (buf[r], fmt[r])
+
+
 def _read_metrics(a: AgentLog, name: str, b) -> None:
     if "Scalars:scalars" not in b.schema.names or "step" not in b.schema.names:
         return
@@ -199,7 +225,8 @@ def load(paths: list[Path]) -> RunLog:
             parts = chunk.entity_path.strip("/").split("/")
             if parts[0] == "world":
                 if chunk.entity_path == "/world/truth" and chunk.is_static:
-                    truth = _read_truth(chunk.to_record_batch())
+                    # (the image and its colour classes may come in chunks of their own)
+                    truth = _read_truth(chunk.to_record_batch()) if truth is None else truth
                 elif chunk.entity_path == "/world/config":
                     world.update(_static_values(chunk.to_record_batch(), "GphtWorld"))
                 continue
@@ -232,12 +259,8 @@ def load(paths: list[Path]) -> RunLog:
                 for r, k in enumerate(steps):
                     # A step in two files: a restarted planner's later segment redid it.
                     a.rows[k] = {n: _array(c[r]) for n, c in cols.items()}
-            elif leaf == "estimate" and "DepthImage:buffer" in b.schema.names:
-                steps = b.column("step").to_pylist()
-                buf, fmt = b.column("DepthImage:buffer"), b.column("DepthImage:format")
-                for r, k in enumerate(steps):
-                    if buf[r].is_valid:
-                        a.estimates[k] = (buf[r], fmt[r])
+            elif leaf == "estimate":
+                _read_estimate(a, chunk.is_static, b)
     agents = {i: a for i, a in sorted(agents.items()) if a.config}
     if not agents:
         raise ReplayError("no agent recordings in " + ", ".join(map(str, files)))

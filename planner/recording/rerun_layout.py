@@ -29,6 +29,8 @@ HOT_COLOR = (255, 60, 60)  # the hot-region outline
 CIRCLE_COLOR = (255, 255, 255)
 FIELD_COLORMAP = "viridis"  # estimate, truth and the measurement cloud
 SIGMA_COLORMAP = "magma"
+FIELD_LEVELS = 1024  # colour classes of the estimate and truth: tooltips to 0.1% of range
+SIGMA_LEVELS = 256  # sigma is read off its colour, not its digits
 TRAIL_STEPS = 3  # the team view shows each vehicle's last few legs, not the whole tangle
 
 # One plot per quantity: (entity leaf under /metrics, title, unit). A run kind lists the
@@ -75,25 +77,43 @@ def from_image(image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(image[::-1]).ravel()
 
 
-def display_image(values: np.ndarray, grid_shape: tuple[int, int],
-                  value_range: tuple[float, float], levels: int = 1000) -> np.ndarray:
-    """A float32 image for viewing: values rounded to a power-of-two step no coarser than
-    1/`levels` of the colour range (1000: four times finer than a 256-colour map can
-    show, three digits in the tooltip). Rounded values compress, full-precision float32
-    does not: replay checks a digest of the float64 values, never this image."""
+def level_ids(values: np.ndarray, value_range: tuple[float, float],
+              levels: int) -> np.ndarray:
+    """Values as colour classes 0..levels-1 spread evenly over `value_range` (clipped to
+    it): uint8 up to 256 levels, else uint16. A field image is a SegmentationImage of
+    these classes, so that its tooltip names the quantity and its value (`field 0.117`),
+    where a DepthImage's says "Depth"; Rerun 0.46's `Image` takes no colormap."""
     lo, hi = value_range
-    step = 2.0 ** np.floor(np.log2(max(hi - lo, 1e-12) / levels))
-    img = np.round(to_image(np.asarray(values, dtype=np.float64), grid_shape) / step) * step
-    return img.astype(np.float32)
+    t = (np.asarray(values, dtype=np.float64) - lo) / max(hi - lo, 1e-12)
+    ids = np.rint(np.clip(t, 0.0, 1.0) * (levels - 1))
+    return ids.astype(np.uint8 if levels <= 256 else np.uint16)
 
 
-def value_colors(values: np.ndarray, value_range: tuple[float, float]) -> np.ndarray:
-    """RGB (m, 3) uint8 of `values` on the field colormap over `value_range`."""
+def level_values(ids: np.ndarray, value_range: tuple[float, float],
+                 levels: int) -> np.ndarray:
+    """The value each class stands for: the inverse of `level_ids` to half a level."""
+    lo, hi = value_range
+    return lo + np.asarray(ids, dtype=np.float64) * ((hi - lo) / (levels - 1))
+
+
+def level_classes(name: str, value_range: tuple[float, float], colormap: str,
+                  levels: int) -> list[tuple[int, str, tuple[int, int, int]]]:
+    """(class id, tooltip label, colour) of every level: the annotation context that
+    draws a `level_ids` image on `colormap` over `value_range`."""
+    values = level_values(np.arange(levels), value_range, levels)
+    rgb = value_colors(values, value_range, colormap)
+    return [(i, f"{name} {v:.4g}", (int(r), int(g), int(b)))
+            for i, (v, (r, g, b)) in enumerate(zip(values, rgb, strict=True))]
+
+
+def value_colors(values: np.ndarray, value_range: tuple[float, float],
+                 colormap: str = FIELD_COLORMAP) -> np.ndarray:
+    """RGB (m, 3) uint8 of `values` on `colormap` over `value_range`."""
     from matplotlib import colormaps
 
     lo, hi = value_range
     t = (np.asarray(values, dtype=float) - lo) / max(hi - lo, 1e-12)
-    return (colormaps[FIELD_COLORMAP](np.clip(t, 0.0, 1.0))[:, :3] * 255).astype(np.uint8)
+    return (colormaps[colormap](np.clip(t, 0.0, 1.0))[:, :3] * 255).astype(np.uint8)
 
 
 def circle_strips(circles: np.ndarray, grid_shape: tuple[int, int], extent: Extent,

@@ -8,14 +8,14 @@ offline simulator, one process, writes one file when given a .rrd path.
 
 Entity paths (pixel coordinates, see `planner.recording.rerun_layout`):
 
-    /world/truth                 DepthImage float32, static (a driver that knows it)
+    /world/truth                 field image (below), static (a driver that knows it)
     /world/config                GphtWorld: scenario name, method, seed, threshold, grid
     /world/frame                 LineStrips2D, static: the domain's outline
     /agents/I/config             GphtConfig, static: what replay needs to rebuild the GP
     /agents/I/initial_plan       Points2D + GphtPlan (float64 domain points), static
     /agents/I/gp                 GphtStep: what replay re-runs, one row per step (below)
-    /agents/I/estimate           DepthImage float32, rounded for viewing (display only)
-    /agents/I/sigma              DepthImage float32, the GP's standard deviation
+    /agents/I/estimate           field image of the GP's mean (display only)
+    /agents/I/sigma              field image of the GP's standard deviation
     /agents/I/hot                LineStrips2D: outline of the hot-region map
     /agents/I/circles            LineStrips2D: the fitted circles, clipped to the domain
     /agents/I/plan               Points2D, the remaining plan
@@ -25,6 +25,11 @@ Entity paths (pixel coordinates, see `planner.recording.rerun_layout`):
     /agents/I/summary            GphtSummary, static: the driver's end-of-run figures
     /metrics/Q/I, /metrics/Q/team  Scalars, one entity per quantity Q and agent
     /events/I, /events/world     TextLog (uploads, relocations, peers met, errors)
+
+A field image is a SegmentationImage of colour classes spread evenly over a value range
+(`rerun_layout.level_ids`), with an AnnotationContext whose labels name the quantity and
+the value (the tooltip reads `field 0.117`) and a `GphtScale` (range, levels) to decode
+it; both are logged when the range changes, static when the range is fixed.
 
 The `/agents/I/gp` row of step k holds, in float64, the measurements the GP conditioned
 on during that step in their order (own first, then peers' in `data` mode: the GP is
@@ -37,7 +42,8 @@ BATCH_STEPS steps or BATCH_SECONDS seconds, whichever comes first, so each entit
 one chunk per batch rather than one per step (chunks carry their schema; per-step chunks
 were most of a file). A killed process loses at most its last batch from the recording
 (its store keeps everything): replay then stops at that gap, and the steps a restarted
-planner records after it are not replayed.
+planner records after it are not replayed. A planner flushes after every step, so that
+it loses none; its file is merged into few chunks when it closes (`compact`).
 
 A restarted planner never overwrites its predecessor's file: it writes the next
 segment `agent-I.rK.rrd`, whose first row restates the whole GP (`rebase`).
@@ -50,6 +56,9 @@ from __future__ import annotations
 
 import hashlib
 import itertools
+import os
+import shutil
+import subprocess
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,18 +68,22 @@ import numpy as np
 
 from planner.recording.rerun_layout import (
     CIRCLE_COLOR,
+    FIELD_COLORMAP,
+    FIELD_LEVELS,
     HOT_COLOR,
     PLOTS,
     SIGMA_COLORMAP,
+    SIGMA_LEVELS,
     TEAM_COLOR,
     TRAIL_STEPS,
     Extent,
     blueprint,
     circle_strips,
     color,
-    display_image,
     from_image,
     hot_outline,
+    level_classes,
+    level_ids,
     to_image,
     to_pixels,
     value_colors,
@@ -153,6 +166,41 @@ def check_viewer(url: str, timeout: float = 2.0) -> None:
                         f"one with `rerun --bind 127.0.0.1 --port {port}`") from None
 
 
+def rerun_exe() -> str | None:
+    """The `rerun` binary itself (rerun-sdk's rerun_cli; killing the wrapper script
+    would orphan it), or None."""
+    try:
+        import rerun_cli
+
+        exe = Path(rerun_cli.__file__).parent / "rerun"
+        if exe.exists():
+            return str(exe)
+    except ImportError:
+        pass
+    return shutil.which("rerun")
+
+
+def compact(path: Path) -> None:
+    """Rewrite a closed .rrd with its chunks merged (`rerun rrd optimize`), in place and
+    atomically. A planner flushes after every step, so that a killed one leaves every step
+    it stored, and each flush cuts one chunk per entity, each with its schema: about
+    three times the size of the merged file. If that fails the file stays as written."""
+    import warnings
+
+    path = Path(path)
+    part = path.with_name(path.name + ".part")  # not *.rrd: never read as a recording
+    exe = rerun_exe()
+    try:
+        if exe is None:
+            raise OSError("no rerun executable")
+        subprocess.run([exe, "rrd", "optimize", str(path), "-o", str(part)], check=True,
+                       capture_output=True, timeout=120)
+        os.replace(part, path)
+    except (OSError, subprocess.SubprocessError) as exc:
+        part.unlink(missing_ok=True)
+        warnings.warn(f"rerun: {path.name} left unmerged ({exc})", stacklevel=2)
+
+
 def _open_stream(path: Path, run_id: str, agents: list[int], kind: str, connect: str | None,
                  strict: bool):
     import rerun as rr
@@ -184,8 +232,10 @@ class _Logger:
     # their errors are warnings (the file sink is flushed first, being listed first).
     FLUSH_TIMEOUT_S = 2.0
 
-    def __init__(self, rec: Any, events_path: str, strict: bool, owns: bool = True) -> None:
+    def __init__(self, rec: Any, events_path: str, strict: bool, owns: bool = True,
+                 file: Path | None = None) -> None:
         self._rec = rec
+        self._file = file  # the .rrd this logger alone writes, if any
         self._events = events_path
         self._strict = strict
         self._owns = owns  # False: a stream shared with other loggers (one-file sim)
@@ -193,8 +243,10 @@ class _Logger:
         self._grid_shape: tuple[int, int] | None = None
         self._pending = 0
         self._steps_logged = 0
+        self._flushes = 0
         self._last_flush = time.monotonic()
         self._series: set[str] = set()  # entities whose SeriesLines style is logged
+        self._scales: dict[str, tuple[float, float, int]] = {}  # each field image's classes
 
     @property
     def enabled(self) -> bool:
@@ -202,6 +254,25 @@ class _Logger:
 
     def _log(self, path: str, *archetypes: Any, static: bool = False) -> None:
         self._rec.log(path, *archetypes, static=static, strict=self._strict)
+
+    def _log_field(self, path: str, image: np.ndarray, value_range: tuple[float, float],
+                   name: str, colormap: str, levels: int, *, static: bool = False,
+                   fixed_range: bool = False) -> None:
+        """`image` (values, image order) as a field image at `path` (see the module
+        docstring); its classes are logged again only when the range changes."""
+        import rerun as rr
+
+        scale = (float(value_range[0]), float(value_range[1]), levels)
+        if self._scales.get(path) != scale:
+            self._scales[path] = scale
+            self._log(path, rr.AnnotationContext(level_classes(name, scale[:2], colormap,
+                                                               levels)),
+                      rr.DynamicArchetype("GphtScale", components={
+                          "range": np.array(scale[:2], np.float64),
+                          "levels": np.array([levels], np.int64)}),
+                      static=static or fixed_range)
+        self._log(path, rr.SegmentationImage(level_ids(image, scale[:2], levels),
+                                             opacity=1.0), static=static)
 
     def _time(self, step: int, sim_time: float) -> None:
         self._rec.set_time("step", sequence=int(step))
@@ -248,11 +319,11 @@ class _Logger:
             raise ValueError("log_truth: grid_shape is needed before log_config")
         lo, hi = value_range or (float(np.min(truth)), float(np.max(truth)))
         # The float64 values too, once: replay scores against them.
-        self._log("/world/truth", rr.DepthImage(display_image(truth, grid_shape, (lo, hi)),
-                                                colormap="viridis", depth_range=[lo, hi]),
-                  rr.DynamicArchetype("GphtTruth", components={
-                      "values": np.asarray(truth, np.float64).ravel()}),
-                  static=True)
+        self._log_field("/world/truth", to_image(truth, grid_shape), (lo, hi), "field",
+                        FIELD_COLORMAP, FIELD_LEVELS, static=True)
+        # The float64 values too, once: replay scores against them.
+        self._log("/world/truth", rr.DynamicArchetype("GphtTruth", components={
+            "values": np.asarray(truth, np.float64).ravel()}), static=True)
 
     def _log_frame(self, grid_shape: tuple[int, int]) -> None:
         """The domain's outline, static: the team view's extent."""
@@ -270,6 +341,7 @@ class _Logger:
         self._last_flush = time.monotonic()
         if self._rec is None:
             return
+        self._flushes += 1
         try:
             self._rec.flush(timeout_sec=self.FLUSH_TIMEOUT_S)
         except Exception as exc:  # rerun raises plain exceptions for sink failures
@@ -280,11 +352,15 @@ class _Logger:
                 warnings.warn(f"rerun: flush failed ({exc}); recording goes on", stacklevel=2)
 
     def close(self) -> None:
-        """Flush and write the file's footer. Safe to call twice."""
+        """Flush and write the file's footer; merge its chunks if it was flushed more
+        often than its batches (see `compact`). Safe to call twice."""
         if self._rec is not None:
             self.flush()
             if self._owns:
                 self._rec.disconnect()
+                if self._file is not None and \
+                        self._flushes > 2 + 2 * self._steps_logged // BATCH_STEPS:
+                    compact(self._file)
             self._rec = None
 
     def __enter__(self):
@@ -313,7 +389,7 @@ class WorldLogger(_Logger):
         if path.suffix != ".rrd":
             path = path / WORLD_FILE
         return cls(_open_stream(path, run_id, agents, kind, connect, strict), "/events/world",
-                   strict)
+                   strict, file=path)
 
     def log_config(self, *, name: str, method: str, seed: int, threshold: float,
                    grid_shape: tuple[int, int], extent: Extent, agents: int) -> None:
@@ -355,9 +431,10 @@ class AgentLogger(_Logger):
     `planner.core.agent.step`. One per planner process, or one per agent in the simulator."""
 
     def __init__(self, rec: Any, config: AgentConfig | None, strict: bool,
-                 value_range: tuple[float, float] | None, owns: bool = True) -> None:
+                 value_range: tuple[float, float] | None, owns: bool = True,
+                 file: Path | None = None) -> None:
         super().__init__(rec, f"/events/{config.agent}" if config else "/events/0", strict,
-                         owns)
+                         owns, file)
         self.config = config
         self._value_range = value_range
         self._n_known = 0
@@ -398,7 +475,7 @@ class AgentLogger(_Logger):
         if path.suffix != ".rrd":
             path = free_agent_file(path, config.agent)
         rec = _open_stream(path, run_id, agents or [config.agent], kind, connect, strict)
-        return cls(rec, config, strict, value_range)
+        return cls(rec, config, strict, value_range, file=path)
 
     def _px(self, points: np.ndarray) -> np.ndarray:
         return to_pixels(points, self.config.grid_shape, self.config.extent)
@@ -499,16 +576,16 @@ class AgentLogger(_Logger):
 
         c, root, gp = self.config, self._root, state.gp
         lo, hi = self._value_range or (float(np.min(gp.mean)), float(np.max(gp.mean)) + 1e-12)
-        self._log(f"{root}/estimate", rr.DepthImage(
-            display_image(gp.mean, c.grid_shape, (lo, hi)), colormap="viridis",
-            depth_range=[lo, hi]))
+        self._log_field(f"{root}/estimate", to_image(gp.mean, c.grid_shape), (lo, hi),
+                        "field", FIELD_COLORMAP, FIELD_LEVELS,
+                        fixed_range=self._value_range is not None)
         # Sigma is smooth on the kernel's length scale: every other node, drawn twice
-        # the size (see _log_config), at a step read off its colour rather than digits.
-        sigma = display_image(np.sqrt(np.maximum(gp.var, 0.0)), c.grid_shape, (0.0, c.alpha),
-                              levels=256)[::SIGMA_STRIDE, ::SIGMA_STRIDE]
-        self._log(f"{root}/sigma", rr.DepthImage(
-            np.ascontiguousarray(sigma), colormap=SIGMA_COLORMAP, depth_range=[0.0, c.alpha],
-            magnification_filter="Linear"))
+        # the size (see _log_config).
+        sigma = to_image(np.sqrt(np.maximum(gp.var, 0.0)), c.grid_shape)
+        self._log_field(f"{root}/sigma",
+                        np.ascontiguousarray(sigma[::SIGMA_STRIDE, ::SIGMA_STRIDE]),
+                        (0.0, c.alpha), "sigma", SIGMA_COLORMAP, SIGMA_LEVELS,
+                        fixed_range=True)
         # The map and circles change only when the estimate crosses the threshold
         # somewhere new: logged then, and shown as they were in between.
         hot = None if state.binary_map is None else np.asarray(state.binary_map, np.uint8)

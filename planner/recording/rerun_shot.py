@@ -21,28 +21,15 @@ import tempfile
 import time
 from pathlib import Path
 
-from planner.recording.rerun_log import APP_ID
+from planner.recording.rerun_log import APP_ID, rerun_exe
 
 XVFB = "Xvfb"
 VULKAN_ICDS = Path("/usr/share/vulkan/icd.d")
 
 
-def viewer_exe() -> str | None:
-    """The viewer binary itself (killing the `rerun` wrapper script would orphan it)."""
-    try:
-        import rerun_cli
-
-        exe = Path(rerun_cli.__file__).parent / "rerun"
-        if exe.exists():
-            return str(exe)
-    except ImportError:
-        pass
-    return shutil.which("rerun")
-
-
 def missing() -> str | None:
     """Why a screenshot cannot be taken here, or None if it can."""
-    if viewer_exe() is None:
+    if rerun_exe() is None:
         return "no rerun viewer executable (rerun-sdk's rerun_cli)"
     if shutil.which(XVFB) is None:
         return "no Xvfb (Debian package xvfb)"
@@ -148,7 +135,7 @@ def shoot(files: list[Path], out: Path, *, size: tuple[int, int] = (1600, 1000),
         try:
             env = {**os.environ, "DISPLAY": f":{display}", "XDG_RUNTIME_DIR": str(runtime),
                    "RUST_LOG": "error", "WGPU_BACKEND": "vulkan", "HOME": tmp}
-            argv = [viewer_exe(), "--bind", "127.0.0.1", "--port", str(free_tcp_port()),
+            argv = [rerun_exe(), "--bind", "127.0.0.1", "--port", str(free_tcp_port()),
                     "--window-size", f"{size[0]}x{size[1]}", "--hide-welcome-screen",
                     "--screenshot-to", str(out), str(shot)]
             log = Path(tmp) / "viewer.log"
