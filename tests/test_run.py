@@ -243,6 +243,19 @@ def test_bad_key_file_is_one_line_exit_2(parity_config, tmp_path):
         assert "not a key" not in r.stderr
 
 
+def test_plan_bad_arguments_are_one_line_exit_2_and_write_nothing(parity_config, tmp_path):
+    port = free_udp_base(1)
+    for args, says in ((["--agent", 9], "--agent: must be 1..2"),
+                       (["--agent", 1, "--peers", "nowhere"], "--peers: expected HOST:PORT"),
+                       (["--agent", 1, "--connect", "tcp:nohost"], "expected tcp:HOST:PORT")):
+        r = gpht("plan", "--config", parity_config, "--connect", f"udpout:127.0.0.1:{port}",
+                 *args, "--out", tmp_path / "o")
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1, r.stderr
+        assert lines[0].startswith("gpht: error: ") and says in lines[0]
+    assert not (tmp_path / "o").exists()
+
+
 def _children(pid: int) -> list[int]:
     with open(f"/proc/{pid}/task/{pid}/children") as f:
         return [int(c) for c in f.read().split()]

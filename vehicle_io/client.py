@@ -114,6 +114,21 @@ class Vehicle:
         """
         link = Link(url, source_system, source_component, signing_key=signing_key,
                     link_id=link_id)  # fmt: skip
+        return cls.attach(link, target_system, timeout, sensor_name, rates_hz=rates_hz)
+
+    @classmethod
+    def attach(
+        cls,
+        link: Link,
+        target_system: int = 1,
+        timeout: float = 10.0,
+        sensor_name: str | None = None,
+        *,
+        rates_hz: dict[int, float] | None = None,
+    ) -> Vehicle:
+        """`connect` on a `Link` already open (a planner opens its link first, so that
+        its heartbeat goes out while the rest of it loads). The link is closed if the
+        vehicle is not found."""
         early: list[Any] = []
         try:
             hb = link.wait_heartbeat(target_system, timeout, on_message=early.append)

@@ -27,7 +27,7 @@ from planner.core import metrics
 from planner.core.record import RunRecord
 from planner.errors import GphtError, InputError
 from planner.flight.simulate import simulate
-from planner.recording.rerun_log import add_rerun_flags, finish_recording, sim_target
+from planner.recording.flags import add_rerun_flags, finish_recording, sim_target
 from planner.scenario import METHODS, Scenario, field_of, load, validate
 from planner.scenario.families import FAMILIES, generate
 

@@ -4,13 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from planner.core.agent import AgentConfig
-from planner.errors import GphtError
-from planner.flight.fly import Planner, PlanOptions
-from planner.flight.peers import parse_endpoint
-from planner.recording.rerun_log import add_rerun_flags, logger_from_args
-from planner.scenario import load
-from vehicle_io.signing import read_key
+from planner.errors import InputError
+from planner.recording.flags import add_rerun_flags
 
 
 def add_parser(sub) -> None:
@@ -42,20 +37,42 @@ def add_parser(sub) -> None:
 
 
 def _endpoint(flag: str, text: str) -> tuple[str, int]:
+    from planner.flight.peers import parse_endpoint
+
     try:
         return parse_endpoint(text)
     except ValueError:
-        raise GphtError(f"{flag}: expected HOST:PORT, got {text!r}") from None
+        raise InputError(f"{flag}: expected HOST:PORT, got {text!r}") from None
 
 
 def cmd_plan(args) -> int:
-    s = load(args.config)
-    peers = tuple(_endpoint("--peers", p) for p in args.peers.split(",") if p.strip())
+    # The link opens, and says hello, before the planner loads: `gpht run` starts one
+    # planner per vehicle, and the vehicle hears its ground station the sooner.
+    from vehicle_io.link import Link
+    from vehicle_io.signing import read_key
+
     # A bad key file fails here, before anything is written.
     signing_key = read_key(args.signing_key) if args.signing_key else None
+    link = Link(args.connect, signing_key=signing_key)
+    try:
+        link.send_heartbeat()
+        return _plan(args, link, signing_key)
+    finally:
+        link.close()  # (again, if the planner closed it: closing twice is harmless)
+
+
+def _plan(args, link, signing_key: bytes | None) -> int:
+    from planner.core.agent import AgentConfig
+    from planner.flight.fly import Planner, PlanOptions
+    from planner.recording.flags import logger_from_args
+    from planner.scenario import load
+    from vehicle_io.signing import read_key
+
+    s = load(args.config)
+    peers = tuple(_endpoint("--peers", p) for p in args.peers.split(",") if p.strip())
     peer_key = read_key(args.peer_key) if args.peer_key else None
     if not 1 <= args.agent <= s.scenario["agents"]:
-        raise GphtError(f"--agent: must be 1..{s.scenario['agents']}, got {args.agent}")
+        raise InputError(f"--agent: must be 1..{s.scenario['agents']}, got {args.agent}")
     logger = logger_from_args(args, args.run_id, AgentConfig.from_scenario(s, args.agent),
                               agents=list(range(1, s.scenario["agents"] + 1)),
                               value_range=s.field["bounds"])
@@ -65,7 +82,7 @@ def cmd_plan(args) -> int:
         run_id=args.run_id, heartbeat_timeout=args.heartbeat_timeout,
         rerun=logger if logger.enabled else None,
         signing_key=signing_key, peer_key=peer_key,
-        virtual_sensor=args.virtual_sensor, arm_timeout=args.arm_timeout,
+        virtual_sensor=args.virtual_sensor, arm_timeout=args.arm_timeout, link=link,
     )
     try:
         planner = Planner(s, opts)

@@ -46,6 +46,7 @@ from vehicle_io.client import Vehicle
 from vehicle_io.errors import CommandError, MissionRejectedError, NotReachedError, VehicleIOError
 from vehicle_io.geodesy import GeoFrame
 from vehicle_io.items import MissionItem, waypoint_seq
+from vehicle_io.link import Link
 from vehicle_io.mav import mavlink
 from vehicle_io.missionfiles import write_plan
 from vehicle_io.telemetry import DEFAULT_RATES_HZ, Reached, Rebooted
@@ -97,6 +98,7 @@ class PlanOptions:
     rerun: AgentLogger | None = None  # Rerun recording, or None when it is off
     virtual_sensor: bool = False  # sample the scenario's field (a vehicle without sensor)
     arm_timeout: float = 60.0  # how long pre-arm refusals are waited out
+    link: Link | None = None  # `connect` already opened (see `gpht plan`), else opened here
 
 
 @dataclass
@@ -495,10 +497,10 @@ class Planner:
         s, o = self.scenario, self.options
         self.peer_link = PeerLink(o.listen, list(o.peers), o.peer_key) if o.listen else None
         try:
-            self.vehicle = Vehicle.connect(
-                o.connect, target_system=o.system_id or o.agent, timeout=o.heartbeat_timeout,
-                sensor_name=s.vehicle["sensor_name"] if self.virtual_field is None else None,
-                signing_key=o.signing_key)
+            link = o.link or Link(o.connect, signing_key=o.signing_key)
+            self.vehicle = Vehicle.attach(
+                link, target_system=o.system_id or o.agent, timeout=o.heartbeat_timeout,
+                sensor_name=s.vehicle["sensor_name"] if self.virtual_field is None else None)
             self.store.set_meta(sensor="virtual" if self.virtual_field else "vehicle")
             self.store.set_meta(status="flying", autopilot=self.vehicle.autopilot.name)
             if not self.done:
