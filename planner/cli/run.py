@@ -372,8 +372,8 @@ def errors_per_step(cfg: AgentConfig, store: Store, plan0: np.ndarray, home0: np
     l2: list[float] = []
 
     def on_step(_k: int, st) -> None:
-        rmse.append(metrics.rmse(truth, st.mean))
-        l2.append(metrics.l2_error(truth, st.mean))
+        rmse.append(metrics.rmse(truth, st.mean, cfg.scored))
+        l2.append(metrics.l2_error(truth, st.mean, cfg.scored))
 
     return rebuild(cfg, store, plan0, home0, on_step=on_step), rmse, l2
 

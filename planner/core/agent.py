@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner.core import hotspots
+from planner.core import hotspots, nofly
 from planner.core.gp import IncrementalGP
 from planner.core.methods import method_of
 from planner.core.sharing import Measurement, PeerMessage, average, grid_interpolator, in_range
@@ -62,10 +62,18 @@ class AgentConfig:
     alpha_bounds: tuple[float, float] = (0.01, 100.0)
     beta_bounds: tuple[float, float] = (0.01, 1.0)
     noise_bounds: tuple[float, float] = (1e-6, 10.0)
+    # A survey area (planner.scenario.area): `forbidden`, the planning mask (an image,
+    # rows = y: off the area or in a no-fly zone, grown by a margin; planner.core.nofly),
+    # and `scored`, the test-grid nodes (flat) that RMSE and the hot-region map count.
+    # None: the whole domain.
+    forbidden: np.ndarray | None = None
+    scored: np.ndarray | None = None
 
     @classmethod
     def from_scenario(cls, s: Scenario, agent: int, method: str | None = None) -> AgentConfig:
         grid = s.grid
+        area = getattr(s, "area", None)
+        outside = None if area is None else area.forbidden_mask(grid)
         return cls(
             agent=agent, method=method or s.scenario["method"], seed=s.scenario["seed"],
             test_points=grid.points(), grid_shape=grid.shape, extent=grid.extent,
@@ -76,6 +84,8 @@ class AgentConfig:
             kappa=s.hotspots["kappa"], learn=s.gp["learn"], refit_every=s.gp["refit_every"],
             restarts=s.gp["restarts"], alpha_bounds=s.gp["alpha_bounds"],
             beta_bounds=s.gp["beta_bounds"], noise_bounds=s.gp["noise_bounds"],
+            forbidden=None if outside is None else nofly.forbidden_cells(outside),
+            scored=None if outside is None else ~outside.ravel(),
         )
 
     @property
@@ -117,6 +127,7 @@ class AgentState:
     prior_grid: np.ndarray | None = None  # `average` mode: the kept fused mean (the GP prior)
     prior_version: int = 0
     hypers: list = field(default_factory=list)  # `ml2`: each refit (planner.core.learn.Refit)
+    vias: dict[bytes, np.ndarray] = field(default_factory=dict)  # nofly.leg_vias' cache
 
     @property
     def mean(self) -> np.ndarray:
@@ -161,6 +172,7 @@ def new_agent(config: AgentConfig, plan: np.ndarray, home: np.ndarray) -> AgentS
     state = AgentState(config=config, gp=gp, plan=np.array(plan, dtype=float),
                        position=np.array(home, dtype=float))
     method_of(config.method).prepare(state)
+    nofly.keep_out(state)
     return state
 
 
@@ -230,6 +242,8 @@ def update_map(state: AgentState) -> None:
     """Eqs. 8 and 9 on the current estimate; circles are reused while the map is unchanged."""
     cfg = state.config
     new_map = hotspots.high_intensity_map(state.mean, cfg.grid_shape, cfg.threshold)
+    if cfg.scored is not None:  # no hot region is mapped where no vehicle may go
+        new_map &= cfg.scored.reshape(cfg.grid_shape)
     if not method_of(cfg.method).circles:
         state.binary_map = new_map
         return
@@ -265,7 +279,8 @@ def step(
     update_map(state)
 
     r = method_of(cfg.method).replan(state)
-    moved, failed, reordered, route = r.moved, r.failed, r.reordered, r.route
+    kept_out, vias = nofly.keep_out(state)  # the area's hard limits, whatever the method
+    moved, failed, reordered, route = r.moved + kept_out, r.failed, r.reordered, r.route + vias
     state.relocations += moved
     state.relocation_failures += failed
     state.step += 1
@@ -275,9 +290,18 @@ def step(
 
 
 def mission(state: AgentState) -> tuple[np.ndarray, np.ndarray]:
-    """What a driver uploads: the route's via-points then the plan, and a parallel mask
-    that is True for measurement points (the plan) and False for via-points."""
-    pts = np.vstack([state.route.reshape(-1, 2), state.plan.reshape(-1, 2)])
-    is_measurement = np.concatenate([np.zeros(len(state.route), dtype=bool),
-                                     np.ones(len(state.plan), dtype=bool)])
-    return pts, is_measurement
+    """What a driver uploads: the route's via-points then the plan, with the via-points
+    that keep each later leg off a survey area's forbidden cells (`nofly.leg_vias`)
+    before the point they lead to, and a parallel mask that is True for measurement
+    points (the plan) and False for via-points."""
+    parts = [state.route.reshape(-1, 2)]
+    flags = [np.zeros(len(parts[0]), dtype=bool)]
+    plan = state.plan.reshape(-1, 2)
+    for k, p in enumerate(plan):
+        if k:
+            vias = nofly.leg_vias(state, plan[k - 1], p)
+            parts.append(vias)
+            flags.append(np.zeros(len(vias), dtype=bool))
+        parts.append(p[None, :])
+        flags.append(np.ones(1, dtype=bool))
+    return np.vstack(parts), np.concatenate(flags)

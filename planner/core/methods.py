@@ -101,7 +101,8 @@ class Gpht:
         if not len(state.circles):
             return Replan(0, 0)
         rng = np.random.default_rng([cfg.seed, cfg.agent, state.step, 3])
-        rel = relocate(state.plan, state.circles, cfg.lo, cfg.hi, rng, cfg.max_tries)
+        rel = relocate(state.plan, state.circles, cfg.lo, cfg.hi, rng, cfg.max_tries,
+                       forbidden=cfg.forbidden, extent=cfg.extent)
         state.plan = rel.plan
         moved = int(rel.moved.sum())
         reordered = self.with_tour and moved > 0 and tour(state, np.arange(len(state.plan)))

@@ -10,14 +10,22 @@ from dataclasses import dataclass
 import numpy as np
 
 
-def rmse(truth: np.ndarray, estimate: np.ndarray) -> float:
-    """Root-mean-square error over the test grid."""
-    return float(np.sqrt(np.mean((np.asarray(truth) - np.asarray(estimate)) ** 2)))
+def _scored(truth: np.ndarray, estimate: np.ndarray,
+            scored: np.ndarray | None) -> np.ndarray:
+    d = np.asarray(truth) - np.asarray(estimate)
+    return d if scored is None else d[np.asarray(scored, dtype=bool).ravel()]
 
 
-def l2_error(truth: np.ndarray, estimate: np.ndarray) -> float:
-    """The paper's error ||g(X_test) - M||_2 (Algorithm 1, Fig. 5)."""
-    return float(np.linalg.norm(np.asarray(truth) - np.asarray(estimate)))
+def rmse(truth: np.ndarray, estimate: np.ndarray, scored: np.ndarray | None = None) -> float:
+    """Root-mean-square error over the test grid (over its `scored` nodes only, if given:
+    a survey area's nodes outside no-fly zones, `AgentConfig.scored`)."""
+    return float(np.sqrt(np.mean(_scored(truth, estimate, scored) ** 2)))
+
+
+def l2_error(truth: np.ndarray, estimate: np.ndarray,
+             scored: np.ndarray | None = None) -> float:
+    """The paper's error ||g(X_test) - M||_2 (Algorithm 1, Fig. 5), over `scored` nodes."""
+    return float(np.linalg.norm(_scored(truth, estimate, scored)))
 
 
 def inside(values: np.ndarray, threshold: float) -> tuple[int, float]:

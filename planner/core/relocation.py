@@ -3,8 +3,9 @@
 A planned point inside a circle is moved by adding or subtracting that circle's radius
 to one of its coordinates, picked at random; the move is repeated, against whichever
 circle it then lies in, until the point lies in no circle. A move that would leave the
-domain is not taken. After `max_tries` moves the point is left where it started and
-the failure is counted, so a point in an unescapable spot cannot stall the planner.
+domain (or land on a survey area's no-fly cell) is not taken. After `max_tries` moves
+the point is left where it started and the failure is counted, so a point in an
+unescapable spot cannot stall the planner.
 """
 
 from __future__ import annotations
@@ -40,9 +41,22 @@ def relocate(
     hi: np.ndarray,
     rng: np.random.Generator,
     max_tries: int = 50,
+    forbidden: np.ndarray | None = None,
+    extent: tuple[float, float, float, float] | None = None,
 ) -> Relocation:
     """Move every point of `plan` (m, 2) that lies inside a circle (k, 3) out of all circles,
-    keeping it within the box [lo, hi]."""
+    keeping it within the box [lo, hi] and off the True cells of `forbidden` (a survey
+    area's no-fly image over the grid of `extent`, `planner.core.nofly`)."""
+    def fits(q: np.ndarray) -> bool:
+        if not (np.all(q >= lo) and np.all(q <= hi)):
+            return False
+        if forbidden is None or extent is None:
+            return True
+        from planner.core.routing import cell_of  # scipy: loaded only for a survey area
+
+        r, c = cell_of(q, extent, forbidden.shape)[0]
+        return not forbidden[r, c]
+
     plan = np.array(plan, dtype=float, copy=True).reshape(-1, 2)
     moved = np.zeros(len(plan), dtype=bool)
     if len(circles) == 0 or len(plan) == 0:
@@ -56,7 +70,7 @@ def relocate(
                 break
             for move in rng.permutation(_MOVES):
                 q = p + move * circles[j, 2]
-                if np.all(q >= lo) and np.all(q <= hi):
+                if fits(q):
                     p = q
                     break
         if _containing(p, circles) < 0:

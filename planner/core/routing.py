@@ -5,7 +5,8 @@ of whose ends avoid. This module owns the geometry of method `safe`:
 
 * `leg_crosses(mask, extent, a, b)`: does the straight leg a -> b pass over a True cell
   of `mask` (an image over the test grid, rows = y)?
-* `detour(mask, extent, a, b)`: via-points that lead from a to b around the mask, from a
+* `detour(mask, extent, a, b, blocked=None)`: via-points that lead from a to b around
+  the mask (and never over `blocked`, the no-fly cells), from a
   shortest path on the grid (scipy's Dijkstra over an 8-connected cell graph), pulled
   tight into a few straight legs. A cell of the mask costs `weight` times its length
   on top of its length, so a route crosses the mask only where no way around it is
@@ -31,6 +32,7 @@ from planner.scenario.grid import Extent
 
 ROUTE_SIDE = 64
 DETOUR_WEIGHT = 20.0  # extra cost per unit length inside the mask, in units of length
+BLOCKED_COST = 1e6  # per unit length over a blocked cell: taken only when nothing else is
 
 
 def cell_of(points: np.ndarray, extent: Extent, shape: tuple[int, int]) -> np.ndarray:
@@ -117,16 +119,26 @@ def _inside(mask: np.ndarray, extent: Extent, a: np.ndarray, b: np.ndarray) -> f
 
 def detour(
     mask: np.ndarray, extent: Extent, a: np.ndarray, b: np.ndarray,
-    weight: float = DETOUR_WEIGHT,
+    weight: float = DETOUR_WEIGHT, blocked: np.ndarray | None = None,
 ) -> np.ndarray:
     """Via-points (k, 2), not including a and b, for a route from a to b that keeps off
-    the True cells of `mask` where it can. Empty when the straight leg is already best."""
+    the True cells of `mask` where it can and never crosses a True cell of `blocked`
+    (no-fly zones, outside the area: impassable, not costly). Empty when the straight
+    leg is already best. With `blocked`, a route that must cross it anyway (b walled
+    off, or a or b on a blocked cell) is the grid path of least crossing."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     fine = np.asarray(mask, dtype=bool)
+    hard = None if blocked is None else np.asarray(blocked, dtype=bool)
+    if hard is not None and not hard.any():
+        hard = None
     m, ext = _coarsen(fine, extent)
     ny, nx = m.shape
     u, v, length = _grid_graph(ny, nx)
     cell_cost = 1.0 + weight * m.ravel().astype(float)
+    if hard is not None:
+        # A coarse cell is passable only if none of its fine cells is blocked; a huge
+        # finite cost rather than none keeps a route to a walled-off point.
+        cell_cost = cell_cost + BLOCKED_COST * _coarsen(hard, extent)[0].ravel()
     w = length * _spacing(ext, m.shape) * 0.5 * (cell_cost[u] + cell_cost[v])
     graph = csr_matrix((w, (u, v)), shape=(ny * nx, ny * nx))
     src, dst = (int(r * nx + c) for r, c in cell_of(np.array([a, b]), ext, m.shape))
@@ -143,19 +155,30 @@ def detour(
     inside = np.array([_inside(fine, extent, path[i], path[i + 1])
                        for i in range(len(path) - 1)])
     along = np.concatenate([[0.0], np.cumsum(inside)])
+    # A shortcut may not cross more of the blocked cells than the grid path it replaces.
+    crossed = np.zeros(len(path)) if hard is None else np.concatenate([[0.0], np.cumsum(
+        [_inside(hard, extent, path[i], path[i + 1]) for i in range(len(path) - 1)])])
     kept, i = [], 0
     while i < len(path) - 1:
         j = i + 1
         while j + 1 < len(path) and _inside(fine, extent, path[i], path[j + 1]) \
-                <= along[j + 1] - along[i] + 1e-12:
+                <= along[j + 1] - along[i] + 1e-12 and (
+                    hard is None or _inside(hard, extent, path[i], path[j + 1])
+                    <= crossed[j + 1] - crossed[i] + 1e-12):
             j += 1
         kept.append(j)
         i = j
     route = np.vstack([a, path[kept[:-1]], b])
-    legs = range(len(route) - 1)
-    cost = float(np.sum([np.linalg.norm(route[k + 1] - route[k])
-                         + weight * _inside(fine, extent, route[k], route[k + 1]) for k in legs]))
-    if np.linalg.norm(b - a) + weight * _inside(fine, extent, a, b) <= cost + 1e-12:
+
+    def cost(legs_from: np.ndarray) -> float:
+        return float(np.sum([
+            np.linalg.norm(legs_from[k + 1] - legs_from[k])
+            + weight * _inside(fine, extent, legs_from[k], legs_from[k + 1])
+            + (0.0 if hard is None else
+               BLOCKED_COST * _inside(hard, extent, legs_from[k], legs_from[k + 1]))
+            for k in range(len(legs_from) - 1)]))
+
+    if cost(np.vstack([a, b])) <= cost(route) + 1e-12:
         return np.zeros((0, 2))  # the straight leg costs no more than going round
     return route[1:-1]
 

@@ -133,6 +133,8 @@ def replan(state: AgentState, horizon: int = HORIZON, defer: bool = DEFER,
     kappa = cfg.kappa if upper_bound else 0.0
     U = unsafe_set(state.mean, state.var, cfg.grid_shape, cfg.threshold, kappa)
     state.unsafe = U
+    F = cfg.forbidden  # a survey area's no-fly cells: never a place to be or to cross
+    off = U if F is None else U | F
     state.route = np.zeros((0, 2))
     n = len(state.plan)
     if n == 0:
@@ -145,7 +147,7 @@ def replan(state: AgentState, horizon: int = HORIZON, defer: bool = DEFER,
         state.deferred, touched = 0, True
     h = min(horizon, n - state.deferred)
     rc = routing.cell_of(state.intent[:h], cfg.extent, U.shape)
-    ok = np.nonzero(~U[rc[:, 0], rc[:, 1]])[0]
+    ok = np.nonzero(~off[rc[:, 0], rc[:, 1]])[0]
     lead = [tuple(p) for p in state.intent[: ok[0]]] if defer and len(ok) else []
     if lead and not any(p in state.deferred_once for p in lead):
         # The next points are unsafe only for now: fly on to the first safe one and come
@@ -158,7 +160,7 @@ def replan(state: AgentState, horizon: int = HORIZON, defer: bool = DEFER,
         touched = True
     # Every point is placed afresh from where it was meant to be, so a point pushed out
     # of a region that later proves safe goes back.
-    m = nearest_safe(state.intent, U, cfg.extent)
+    m = nearest_safe(state.intent, off, cfg.extent)
     changed = np.any(m.points != state.plan, axis=1)
     state.plan = m.points
     moved = int(changed.sum())
@@ -166,7 +168,7 @@ def replan(state: AgentState, horizon: int = HORIZON, defer: bool = DEFER,
     if moved or touched:
         reordered = _reorder(state) or touched
         state.order_changes += int(reordered)
-    if route and routing.leg_crosses(U, cfg.extent, state.position, state.plan[0]):
-        state.route = routing.detour(U, cfg.extent, state.position, state.plan[0])
+    if route and routing.leg_crosses(off, cfg.extent, state.position, state.plan[0]):
+        state.route = routing.detour(U, cfg.extent, state.position, state.plan[0], blocked=F)
         state.detours += int(len(state.route) > 0)
     return Replan(moved, m.failed, reordered, len(state.route))

@@ -72,8 +72,8 @@ def simulate(
             result = step(a, point, reading, inbox)
             outbox.append(result.outbox)
             values[i, t] = value
-            rmse[i, t] = metrics.rmse(truth, a.mean)
-            l2[i, t] = metrics.l2_error(truth, a.mean)
+            rmse[i, t] = metrics.rmse(truth, a.mean, a.config.scored)
+            l2[i, t] = metrics.l2_error(truth, a.mean, a.config.scored)
             if recorder:
                 recorder.log_step(i, a, result, true_value=value, rmse=rmse[i, t],
                                   l2_error=l2[i, t], leg=np.array(paths[i][leg_start:]))

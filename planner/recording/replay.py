@@ -307,6 +307,7 @@ def _replay_agent(a: AgentLog, upto: int, truth: np.ndarray, threshold: float,
     # The planner's default capacity, so that the factor grows at the same sizes: the
     # BLAS calls then see the same memory layout and give the same bits.
     gp = IncrementalGP(Grid.of(grid_shape, extent).points(), c["alpha"], c["beta"], c["noise"])
+    scored = np.asarray(c["scored"], dtype=bool) if "scored" in c else None
     rmse, l2 = [], []
     own: dict[int, tuple[float, float, float]] = {}  # seq -> (x, y, value)
     added: list[tuple[float, float, float]] = []
@@ -349,8 +350,8 @@ def _replay_agent(a: AgentLog, upto: int, truth: np.ndarray, threshold: float,
             if not diff <= tol:  # NaN counts as a mismatch
                 mismatch = Mismatch(a.agent, k, diff)
                 break
-        rmse.append(metrics.rmse(truth, gp.mean))
-        l2.append(metrics.l2_error(truth, gp.mean))
+        rmse.append(metrics.rmse(truth, gp.mean, scored))
+        l2.append(metrics.l2_error(truth, gp.mean, scored))
     circles = row.get("circles")
     mine = np.array([own[q] for q in sorted(own)], dtype=float).reshape(-1, 3)
     executed = mine[:, :2]

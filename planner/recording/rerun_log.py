@@ -494,6 +494,8 @@ class AgentLogger(_Logger):
             "extent": np.array(c.extent, np.float64),
             "r_min": np.array([c.r_min], np.float64), "r_max": np.array([c.r_max], np.float64),
             "R_c": np.array([c.R_c], np.float64),
+            # a survey area's scored nodes (RMSE counts only these); absent: all
+            **({} if c.scored is None else {"scored": np.asarray(c.scored, np.uint8)}),
         }), static=True)
         self._log_frame(c.grid_shape)
         # The sigma image's pixel (R, C) is test-grid pixel (S R, S C): scale it up so

@@ -1,0 +1,78 @@
+"""The survey area's hard constraints, for every method: no planned point on a forbidden
+cell, no leg over one.
+
+`AgentConfig.forbidden` is an image over the test grid (rows = y), True where a node
+lies outside the survey area or inside a no-fly zone, grown by `MARGIN` cells
+(`forbidden_cells`): a leg is checked at half-cell samples and a cell is judged by its
+centre, so the margin is what keeps a leg that passes every check off the zone itself.
+Unlike method `safe`'s unsafe set, which a route may cross when nothing else is
+shorter, these cells are impassable (`routing.detour(..., blocked=...)`).
+
+* `keep_out(state)`: after a method's replan, a point on a forbidden cell moves to the
+  nearest allowed one, and the leg to plan[0] is routed round the forbidden cells if it
+  would cross them (method `safe` routes its leg itself, round both sets).
+* `leg_vias(state, a, b)`: the via-points a later leg of the uploaded mission needs
+  (`planner.core.agent.mission`), cached on the state: the zones never change.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from planner.core.agent import AgentState
+
+MARGIN = 1  # cells added round every forbidden node
+
+
+def forbidden_cells(outside: np.ndarray) -> np.ndarray:
+    """The planning mask: `outside` (True off the area or in a no-fly zone) grown by
+    MARGIN cells."""
+    from scipy.ndimage import binary_dilation
+
+    return binary_dilation(np.asarray(outside, dtype=bool), iterations=MARGIN)
+
+
+def crosses(forbidden: np.ndarray, extent, legs: np.ndarray) -> bool:
+    """Whether any straight leg of the polyline `legs` (k, 2) passes a forbidden cell."""
+    from planner.core import routing  # scipy: loaded only for a survey area
+
+    return any(routing.leg_crosses(forbidden, extent, legs[i], legs[i + 1])
+               for i in range(len(legs) - 1))
+
+
+def keep_out(state: AgentState) -> tuple[int, int]:
+    """Move plan points off forbidden cells and route the next leg round them; returns
+    (points moved, via-points added). A no-op without a survey area."""
+    cfg = state.config
+    F = cfg.forbidden
+    if F is None or not len(state.plan):
+        return 0, 0
+    from planner.core import routing  # scipy: loaded only for a survey area
+    from planner.core.safe import nearest_safe
+    m = nearest_safe(state.plan, F, cfg.extent)
+    state.plan = m.points
+    moved = int(m.moved.sum())
+    legs = np.vstack([state.position, state.route.reshape(-1, 2), state.plan[0]])
+    if not crosses(F, cfg.extent, legs):
+        return moved, 0
+    state.route = routing.detour(np.zeros_like(F), cfg.extent, state.position, state.plan[0],
+                                 blocked=F)
+    return moved, len(state.route)
+
+
+def leg_vias(state: AgentState, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Via-points (k, 2) that keep the leg a -> b off the forbidden cells (none if the
+    straight leg already is)."""
+    cfg = state.config
+    F = cfg.forbidden
+    if F is None:
+        return np.zeros((0, 2))
+    from planner.core import routing
+    key = np.concatenate([a, b]).astype(np.float64).tobytes()
+    if key not in state.vias:
+        state.vias[key] = (routing.detour(np.zeros_like(F), cfg.extent, a, b, blocked=F)
+                           if routing.leg_crosses(F, cfg.extent, a, b) else np.zeros((0, 2)))
+    return state.vias[key]
