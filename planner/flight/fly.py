@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from planner.core import nofly
 from planner.core.agent import AgentConfig, AgentState, mission, new_agent, snapshot, step
 from planner.core.sharing import Measurement, PeerMessage
 from planner.errors import GphtError
@@ -167,6 +168,7 @@ class Planner:
                             config=str(s.path) if s.path else None, status="starting")
         plan0 = initial_plans(s)[o.agent - 1]
         home0 = homes(s)[o.agent - 1]
+        self.home = np.asarray(home0, dtype=float)
         latest = self.store.latest_plan()
         if latest is not None:
             self.plan_version = latest[0]
@@ -728,11 +730,43 @@ class Planner:
                                   "history")
                 self.measure(p, tag, since)
 
+    def route_home(self) -> None:
+        """In a survey area, fly round the no-fly zones to where the straight way home
+        is clear (RTL flies straight): a mission of the way's via-points, flown to its
+        last, before RTL. Nothing to do when the straight way home is clear already."""
+        v = self.vehicle
+        assert v is not None
+        vias = nofly.leg_vias(self.state, self.state.position, self.home)
+        if not len(vias):
+            return
+        items = v.waypoint_mission(self.mission_points(vias),
+                                   self.scenario.vehicle["acceptance_m"])
+        v.update_mission(None, items)
+        self.on_board = None  # not the plan's mission: a later upload sends it whole
+        since = time.monotonic()
+        # From its first via-point: a finished mission would otherwise stay finished.
+        self.retry(lambda: v.set_current(1 if v.autopilot.home_is_item0 else 0),
+                   done=lambda: False)
+        self.retry(v.start_mission, done=lambda: v.telemetry.mode_role == "mission",
+                   unseen=True)
+        last = len(items) - 1
+        speed = self.scenario.vehicle["speed_m_s"]
+        length_m = float(np.sum(np.linalg.norm(np.diff(
+            np.vstack([self.state.position, vias]), axis=0), axis=1)))
+        length_m *= GeoFrame.from_scenario(self.scenario).metres_per_unit
+        v.wait_until(lambda t: any(r.seq == last and r.received >= since
+                                   for r in t.reached_history),
+                     timeout=30.0 + 3.0 * length_m / speed, what="the way home round the "
+                     "no-fly zones")
+        self.event("route", f"flew {len(vias)} via-point(s) round the no-fly zones "
+                            "before RTL")
+
     def finish(self) -> None:
         """Plan done: come home, land, and write the executed mission."""
         v = self.vehicle
         assert v is not None
         if v.telemetry.in_air:
+            self.route_home()
             v.rtl()
             v.wait_landed()
             self.event("landed", "after RTL")
