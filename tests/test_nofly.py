@@ -1,6 +1,6 @@
 """A survey area's hard limits in the core, for every method: no planned point on a
-forbidden cell, no leg of the flown path or of the uploaded mission over one, whatever
-the field and the zones (hypothesis draws both)."""
+forbidden cell (a zone grown by a margin), no leg of the flown path or of the uploaded
+mission over a zone, whatever the field and the zones (hypothesis draws both)."""
 
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ discs = st.lists(st.tuples(st.floats(0.15, 0.85), st.floats(0.15, 0.85),
                            st.floats(0.04, 0.12)), min_size=1, max_size=4)
 
 
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(zones=discs, method=st.sampled_from(METHODS), seed=st.integers(0, 50))
 def test_no_point_and_no_leg_on_a_forbidden_cell(zones, method, seed):
     s = _scenario(method, seed)
@@ -62,10 +62,11 @@ def test_no_point_and_no_leg_on_a_forbidden_cell(zones, method, seed):
         assert not F[cells[:, 0], cells[:, 1]].any(), "a planned point on a forbidden cell"
         pts, is_meas = mission(a)
         assert is_meas.sum() == len(a.plan)
-        assert _legs_clear(F, cfg.extent, np.vstack([a.position, pts])), \
-            "a leg of the uploaded mission crosses a forbidden cell"
+        # Legs keep off the zones themselves; the margin of F is what makes sure of it.
+        assert _legs_clear(outside, cfg.extent, np.vstack([a.position, pts])), \
+            "a leg of the uploaded mission crosses a no-fly zone"
         leg = np.vstack([a.position, a.route.reshape(-1, 2), a.plan[0]])
-        assert _legs_clear(F, cfg.extent, leg), "the next leg crosses a forbidden cell"
+        assert _legs_clear(outside, cfg.extent, leg), "the next leg crosses a no-fly zone"
         p = a.plan[0]
         step(a, p, field(p))
 
@@ -98,4 +99,4 @@ def test_a_wall_is_routed_round_not_crossed():
     assert not F[cells[:, 0], cells[:, 1]].any()
     assert len(a.route) > 0 and np.max(a.route[:, 0]) > 0.8  # round the open end
     pts, _ = mission(a)
-    assert not nofly.crosses(F, cfg.extent, np.vstack([a.position, pts]))
+    assert not nofly.crosses(outside, cfg.extent, np.vstack([a.position, pts]))

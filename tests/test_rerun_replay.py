@@ -98,12 +98,16 @@ def test_one_file_sim_replays_like_a_folder_and_holds_a_blueprint(tmp_path):
 def test_rows_are_batched_into_few_chunks(tmp_path):
     record(tmp_path, scenario("data", agents=2))
     chunks = RrdReader(agent_file(tmp_path, 1)).stream().to_chunks()
-    per_entity: dict[str, int] = {}
+    # Per entity and column set: rerun leaves out an empty component (no circles yet),
+    # so the step that first has one starts a chunk of its own.
+    per_entity: dict[tuple[str, tuple[str, ...]], int] = {}
     for c in chunks:
         if not c.is_static:
-            per_entity[c.entity_path] = per_entity.get(c.entity_path, 0) + 1
+            key = (c.entity_path, tuple(c.to_record_batch().schema.names[1:]))
+            per_entity[key] = per_entity.get(key, 0) + 1
     batches = -(-STEPS // BATCH_STEPS)
-    assert "/agents/1/estimate" in per_entity and "/metrics/rmse/1" in per_entity
+    paths = {e for e, _ in per_entity}
+    assert "/agents/1/estimate" in paths and "/metrics/rmse/1" in paths
     # one chunk per entity and batch, not one per step
     assert max(per_entity.values()) <= batches + 1 < STEPS
 

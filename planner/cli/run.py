@@ -361,7 +361,7 @@ def score(s: Scenario, out: Path) -> tuple[RunRecord, list[dict[str, float]], li
         raise GphtError(f"no planner store in {out}")
     cfg0 = AgentConfig.from_scenario(s, 1)
     rec = RunRecord("run:" + s.scenario["method"], s.scenario["seed"], cfg0.threshold,
-                    cfg0.extent, cfg0.grid_shape, truth, records)
+                    cfg0.extent, cfg0.grid_shape, truth, records, scored=cfg0.scored)
     return rec, per_agent, latencies
 
 

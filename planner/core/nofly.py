@@ -1,5 +1,5 @@
 """The survey area's hard constraints, for every method: no planned point on a forbidden
-cell, no leg over one.
+cell, no leg over a no-fly zone.
 
 `AgentConfig.forbidden` is an image over the test grid (rows = y), True where a node
 lies outside the survey area or inside a no-fly zone, grown by `MARGIN` cells

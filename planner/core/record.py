@@ -66,6 +66,9 @@ class RunRecord:
     truth: np.ndarray
     agents: list[AgentRecord]
     states: list | None = None  # the live AgentStates, when a driver keeps them
+    # A survey area (`AgentConfig.scored`): the test-grid nodes inside it, off its no-fly
+    # zones; its domain is in metres. None: the whole domain, in domain units.
+    scored: np.ndarray | None = None
 
     def team(self) -> dict[str, float]:
         """Team figures: see `team_figures`."""
@@ -73,4 +76,4 @@ class RunRecord:
 
     def without_states(self) -> RunRecord:
         return RunRecord(self.method, self.seed, self.threshold, self.extent, self.grid_shape,
-                         self.truth, self.agents, None)
+                         self.truth, self.agents, None, self.scored)

@@ -135,11 +135,16 @@ def detour(
     ny, nx = m.shape
     u, v, length = _grid_graph(ny, nx)
     cell_cost = 1.0 + weight * m.ravel().astype(float)
-    if hard is not None:
-        # A coarse cell is passable only if none of its fine cells is blocked; a huge
-        # finite cost rather than none keeps a route to a walled-off point.
-        cell_cost = cell_cost + BLOCKED_COST * _coarsen(hard, extent)[0].ravel()
     w = length * _spacing(ext, m.shape) * 0.5 * (cell_cost[u] + cell_cost[v])
+    if hard is not None:
+        # A coarse cell is passable only if none of its fine cells is blocked, and a
+        # diagonal step only if neither cell beside it is (it would cut their corner).
+        # A huge finite cost rather than none keeps a route to a walled-off point.
+        shut = _coarsen(hard, extent)[0].ravel()
+        ur, uc = np.divmod(u, nx)
+        vr, vc = np.divmod(v, nx)
+        side = shut[vr * nx + uc] | shut[ur * nx + vc]
+        w = w + BLOCKED_COST * length * (shut[u] | shut[v] | side)
     graph = csr_matrix((w, (u, v)), shape=(ny * nx, ny * nx))
     src, dst = (int(r * nx + c) for r, c in cell_of(np.array([a, b]), ext, m.shape))
     _, pred = dijkstra(graph, indices=src, return_predecessors=True)

@@ -104,5 +104,5 @@ def simulate(
     return RunRecord(
         method=method, seed=s.scenario["seed"], threshold=cfg.threshold, extent=cfg.extent,
         grid_shape=cfg.grid_shape, truth=truth, agents=records,
-        states=agents if keep_states else None,
+        states=agents if keep_states else None, scored=cfg.scored,
     )

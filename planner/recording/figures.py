@@ -19,10 +19,29 @@ from matplotlib.patches import Circle  # noqa: E402
 from planner.core.record import RunRecord  # noqa: E402
 
 
+def _shaped(values, rec: RunRecord) -> np.ndarray:
+    """Values on the test grid as an image; a survey area's nodes outside it (or in a
+    no-fly zone) are NaN, so every map is drawn on the area's shape."""
+    v = np.asarray(values, dtype=float).ravel().copy()
+    if rec.scored is not None:
+        v[~np.asarray(rec.scored, dtype=bool).ravel()] = np.nan
+    return v.reshape(rec.grid_shape)
+
+
+def _labels(ax, rec: RunRecord) -> None:
+    """Axes in metres (east, north) for a survey area, else in domain units."""
+    if rec.scored is not None:
+        ax.set_xlabel("east (m)")
+        ax.set_ylabel("north (m)")
+    else:
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+
+
 def _image(ax, values, rec: RunRecord, cmap="viridis", **kw):
     x0, x1, y0, y1 = rec.extent
-    return ax.imshow(np.asarray(values).reshape(rec.grid_shape), origin="lower",
-                     extent=(x0, x1, y0, y1), cmap=cmap, **kw)
+    return ax.imshow(_shaped(values, rec), origin="lower", extent=(x0, x1, y0, y1),
+                     cmap=cmap, **kw)
 
 
 def _surface(fig, pos, values, rec: RunRecord, title: str) -> None:
@@ -30,18 +49,16 @@ def _surface(fig, pos, values, rec: RunRecord, title: str) -> None:
     x0, x1, y0, y1 = rec.extent
     ny, nx = rec.grid_shape
     gx, gy = np.meshgrid(np.linspace(x0, x1, nx), np.linspace(y0, y1, ny))
-    ax.plot_surface(gx, gy, np.asarray(values).reshape(rec.grid_shape), cmap="viridis",
-                    linewidth=0, antialiased=False)
+    ax.plot_surface(gx, gy, _shaped(values, rec), cmap="viridis", linewidth=0,
+                    antialiased=False)
     ax.set_title(title)
-    ax.set_xlabel("x")
-    ax.set_ylabel("y")
+    _labels(ax, rec)
 
 
 def _map(ax, values, rec: RunRecord, title: str) -> None:
     _image(ax, np.asarray(values) > rec.threshold, rec, cmap="gray_r", vmin=0, vmax=1)
     ax.set_title(title)
-    ax.set_xlabel("x")
-    ax.set_ylabel("y")
+    _labels(ax, rec)
 
 
 def _save(fig, path: Path) -> Path:
@@ -168,7 +185,6 @@ def paths_figure(by_method: dict[str, list[RunRecord]], out: Path, seed_index: i
                      f"inside {team['inside_count']:.0f}", fontsize=10)
         ax.set_xlim(rec.extent[0], rec.extent[1])
         ax.set_ylim(rec.extent[2], rec.extent[3])
-        ax.set_xlabel("x")
-        ax.set_ylabel("y")
+        _labels(ax, rec)
     fig.suptitle(f"Flown paths over the true regions g > {rec.threshold:g} (seed {rec.seed})")
     return [_save(fig, out / "fig9_paths.png")]

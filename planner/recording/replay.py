@@ -410,5 +410,6 @@ def replay(run: RunLog, step: int | None = None, tol: float = TOLERANCE) -> Repl
         method=str(first["method"]), seed=int(first["seed"]), threshold=threshold,
         extent=tuple(float(v) for v in first["extent"]), grid_shape=grid_shape,
         truth=truth, agents=records,
+        scored=np.asarray(first["scored"], dtype=bool) if "scored" in first else None,
     )
     return Replay(record, steps, last_whole, checked, mismatches, run.truth is not None)
