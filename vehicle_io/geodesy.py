@@ -2,7 +2,8 @@
 
 The domain's lower-left corner (x0, y0) sits at the scenario's origin (lat, lon, alt);
 x grows east and y grows north, and `side_m` metres span the longer side of the domain.
-Conversions go through a local East-North-Up frame at the origin (pymap3d).
+Conversions go through a local East-North-Up frame at the origin (pymap3d). GIS files
+describe the same mapping as a projected CRS (`GeoFrame.ortho`).
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pymap3d
+from pymap3d import rcurve
 
 
 @dataclass(frozen=True)
@@ -47,6 +49,22 @@ class GeoFrame:
         """Domain point (and height above the origin) to (lat, lon, alt AMSL)."""
         e, n = self.to_enu(x, y)
         return pymap3d.enu2geodetic(e, n, up, self.lat0, self.lon0, self.alt0)
+
+    def ortho(self) -> tuple[str, float, float]:
+        """This frame as a projected CRS, for GIS files: a PROJ string for the orthographic
+        projection at the origin on the WGS84 ellipsoid, and the factors (kx, ky) that take
+        ENU metres (`to_enu`) east and north to that CRS's metres.
+
+        Both planes are tangent at the origin, but the ENU plane touches it at `alt0` and
+        the projection's at the ellipsoid, so the projection's metres are shorter by
+        R / (R + alt0), R being the radius of curvature: the prime vertical's east and the
+        meridian's north. Without the factors the two disagree by 13 cm 1 km from the
+        origin at alt0 = 584 m; with them, by 0.04 mm at any height (tests/test_gis.py).
+        """
+        n, m = rcurve.transverse(self.lat0), rcurve.meridian(self.lat0)
+        proj = (f"+proj=ortho +lat_0={float(self.lat0)!r} +lon_0={float(self.lon0)!r} "
+                "+x_0=0 +y_0=0 +datum=WGS84 +units=m +no_defs")
+        return proj, float(n / (n + self.alt0)), float(m / (m + self.alt0))
 
     def from_geodetic(self, lat, lon, alt=None) -> tuple[np.ndarray, np.ndarray]:
         """(lat, lon) to the domain point below it."""

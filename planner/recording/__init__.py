@@ -1,4 +1,5 @@
 """What a run leaves for people to look at: Rerun recordings and their blueprint
-(`rerun_log`, `rerun_layout`, `rerun_shot`), their bit-exact replay (`replay`) and the
-matplotlib figures (`figures`). It may import the core, never the processes or the CLI.
+(`rerun_log`, `rerun_layout`, `rerun_shot`), their bit-exact replay (`replay`), the
+matplotlib figures (`figures`) and the files GIS tools open (`gis`). It may import the
+core, never the processes or the CLI.
 """
