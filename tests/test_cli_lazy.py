@@ -13,7 +13,7 @@ from planner.cli import COMMANDS, build_parser
 pytestmark = pytest.mark.unit
 
 HEAVY = ("matplotlib", "pymavlink", "mavsdk", "rerun", "dask", "distributed",
-         "scipy")
+         "scipy", "rasterio", "shapely")
 
 PROBE = """
 import sys
@@ -57,7 +57,7 @@ def test_help_loads_no_numpy_and_lists_every_command():
     assert r.stdout.strip().splitlines()[-1] == "False"
 
 
-def test_sim_loads_neither_plotting_nor_mavlink_nor_rerun_nor_scipy(small_config):
+def test_sim_loads_neither_plotting_nor_mavlink_nor_rerun_nor_scipy_nor_gis(small_config):
     r, heavy = loaded("sim", "--config", small_config)
     assert "STATUS 0" in r.stdout, r.stderr
     assert heavy == []

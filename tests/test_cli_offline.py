@@ -23,6 +23,21 @@ def test_sim_prints_a_table(small_config):
     assert "gpht, seed 3" in r.stdout and "team" in r.stdout
 
 
+def test_sim_out_writes_summary_figures_and_gis_files(small_config, tmp_path):
+    import rasterio  # only this test reads a GeoTIFF
+
+    out = tmp_path / "sim"
+    r = run("sim", "--config", small_config, "--out", out)
+    assert r.returncode == 0, r.stderr
+    assert "estimate.tif" in r.stdout and "summary.json" in r.stdout
+    assert (out / "summary.json").exists() and len(list(out.glob("fig*.png"))) == 5
+    with rasterio.open(out / "estimate.tif") as src:
+        assert src.count == 2 and src.crs is not None
+    kinds = {f["properties"]["kind"] for name in ("hotspots.geojson", "flights.geojson")
+             for f in json.loads((out / name).read_text())["features"]}
+    assert {"path", "measurement"} <= kinds
+
+
 def test_compare_writes_summary_and_figures(small_config, tmp_path):
     out = tmp_path / "cmp"
     r = run("compare", "--config", small_config, "--seeds", 2, "--out", out, "--jobs", 1)

@@ -88,6 +88,14 @@ def test_run_agrees_with_the_offline_sim(parity_config, tmp_path, personality, m
         assert outcomes == {"accepted"}
     assert len(list(out.glob("fig*.png"))) == 5
     assert "team" in r.stdout and "latency_p50_ms" in r.stdout
+    # The GIS files (tests/test_gis.py checks their contents): the paths are the stub's
+    # tracks, far denser than the 25 measurement points.
+    assert (out / "estimate.tif").exists() and (out / "hotspots.geojson").exists()
+    flights = json.loads((out / "flights.geojson").read_text())["features"]
+    paths = [f for f in flights if f["properties"]["kind"] == "path"]
+    assert [f["properties"]["agent"] for f in paths] == [1, 2]
+    assert all(len(f["geometry"]["coordinates"]) > 100 for f in paths)
+    assert sum(f["properties"]["kind"] == "measurement" for f in flights) == 50
 
     if method == "safe":
         kinds = {k for i in (1, 2) for (k,) in sqlite3.connect(out / f"agent-{i}.sqlite")

@@ -39,7 +39,8 @@ def add_parser(sub) -> None:
     p.add_argument("--config", required=True, help="scenario TOML file")
     p.add_argument("--method", choices=METHODS, help="override the scenario's method")
     p.add_argument("--seed", type=int, help="override the scenario's seed")
-    p.add_argument("--out", type=Path, help="also write figures and summary.json here")
+    p.add_argument("--out", type=Path,
+                   help="also write summary.json, the figures and the GIS files here")
     add_rerun_flags(p)
     p.set_defaults(func=cmd_sim)
 
@@ -100,10 +101,16 @@ def cmd_sim(args) -> int:
     if target:
         Console().print(f"recorded {finish_recording(target, args.rerun)}")
     if args.out:
-        from planner.recording import figures  # matplotlib: loaded only when figures are drawn
+        # matplotlib, rasterio and shapely: loaded only when figures and GIS files are made
+        from planner.recording import figures, gis
+        from vehicle_io.geodesy import GeoFrame
 
-        figures.run_figures(rec, args.out)
+        pngs = figures.run_figures(rec, args.out)
         (args.out / "summary.json").write_text(json.dumps(rec.team(), indent=2))
+        # No survey area yet: every cell of the test grid is valid (mask=None).
+        files = gis.write_gis(args.out, rec, GeoFrame.from_scenario(s))
+        Console().print(f"wrote summary.json, {len(pngs)} figures, "
+                        f"{', '.join(p.name for p in files)} in {args.out}")
     return 0
 
 

@@ -5,9 +5,10 @@ It starts the fleet (`gpht stub` with N vehicles, or with `--sitl` / `--sitl-px4
 SITL autopilot per agent, see `planner.flight.sitl`) and N `gpht plan` processes (each with its
 own UDP peer port, told about the others), waits for them, stops everything it started,
 and then scores the run against the truth, which only this command knows: a table per
-agent and for the team, `summary.json`, the figures and, per agent, the executed `.plan`
-(written by its planner). The flown path is the stub's truth log, or, for SITL (which
-knows no field), the positions each vehicle reported to its planner.
+agent and for the team, `summary.json`, the figures, the GIS files (`planner.recording.gis`)
+and, per agent, the executed `.plan` (written by its planner). The flown path is the
+stub's truth log, or, for SITL (which knows no field), the positions each vehicle
+reported to its planner.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from planner.flight import sitl
 from planner.flight.processes import ProcessGroup, gpht_command, wait_for_line
 from planner.flight.restore import rebuild
 from planner.flight.store import Store
-from planner.recording import figures
+from planner.recording import figures, gis
 from planner.recording.rerun_log import WorldLogger, log_scores
 from planner.scenario import Scenario, field_of, homes, initial_plans, load
 from vehicle_io.geodesy import GeoFrame
@@ -206,12 +207,15 @@ def cmd_run(args) -> int:
     summary = {"team": team, "agents": per_agent}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     figures.run_figures(rec, out)
+    # No survey area yet: every cell of the test grid is valid (mask=None).
+    gis_files = gis.write_gis(out, rec, GeoFrame.from_scenario(s))
     if args.rerun == "on":
         log_scores(out / SCORES_FILE, run_id, rec, out)
     console.print(agent_table(rec, f"run {run_id}: {s.scenario['name']}"))
     console.print(run_table(per_agent, team))
     console.print(f"wall time {wall:.1f} s; wrote {out / 'summary.json'}, figures, "
-                  f"agent-I.sqlite and agent-I.plan in {out}")
+                  f"{', '.join(p.name for p in gis_files)}, agent-I.sqlite and "
+                  f"agent-I.plan in {out}")
     for f in failures:
         console.print(f"[red]{f}[/red]")
     return 1 if failures else 0
@@ -335,15 +339,19 @@ def score(s: Scenario, out: Path) -> tuple[RunRecord, list[dict[str, float]], li
             store.close()
         executed = np.array(state.executed).reshape(-1, 2)
         values = g(executed) if len(executed) else np.zeros(0)
+        t, x, y = tracks.get(i, (np.zeros(0), np.zeros(0), np.zeros(0)))
+        # The flown path is the vehicle's track; without one, the legs from home through
+        # the measurement points are the best account of it.
+        flown = (np.column_stack([x, y]) if len(t) >= 2
+                 else np.vstack([homes0[i - 1], executed]))
         rec = AgentRecord(
             agent=i, initial_plan=plans0[i - 1], executed=executed, values=values,
             rmse=np.array(rmse), l2=np.array(l2), mean=state.mean.copy(),
             var=state.var.copy(), circles=state.circles,
-            relocations=state.relocations,
+            relocations=state.relocations, path=flown,
         )
         records.append(rec)
         count, intensity = metrics.inside(values, cfg.threshold)
-        t, x, y = tracks.get(i, (np.zeros(0), np.zeros(0), np.zeros(0)))
         exp = trajectory(g, t, x, y, cfg.threshold, metres)
         per_agent.append({
             "path_exposure": exp.path_exposure, "time_above_s": exp.time_above_s,
