@@ -127,11 +127,14 @@ def test_the_mask_is_nodata_in_the_tif_and_keeps_hot_regions_out(run, tmp_path):
 
 
 @pytest.mark.timeout(60)
-def test_a_bad_mask_is_a_one_line_error(run, tmp_path):
+def test_a_bad_mask_or_an_unwritable_folder_is_a_one_line_error(run, tmp_path):
     _, rec, frame = run
     for bad in (np.ones((3, 3), bool), np.ones(rec.grid_shape, float)):
         with pytest.raises(GphtError, match="survey mask: need a boolean array"):
             write_gis(tmp_path, rec, frame, mask=bad)
+    (tmp_path / "taken").write_text("a file, not a folder")
+    with pytest.raises(GphtError, match="cannot write the GIS files in"):
+        write_gis(tmp_path / "taken", rec, frame)
 
 
 @pytest.mark.timeout(60)
