@@ -208,7 +208,7 @@ def cmd_run(args) -> int:
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     figures.run_figures(rec, out)
     # No survey area yet: every cell of the test grid is valid (mask=None).
-    gis_files = gis.write_gis(out, rec, GeoFrame.from_scenario(s))
+    gis_files = gis.write_gis(out, rec, GeoFrame.from_scenario(s), mask=rec.scored)
     if args.rerun == "on":
         log_scores(out / SCORES_FILE, run_id, rec, out)
     console.print(agent_table(rec, f"run {run_id}: {s.scenario['name']}"))
