@@ -4,6 +4,9 @@ A scenario is one TOML file; every table and key is listed in `SCHEMA` with its 
 its allowed range and its default. Anything else is an error. Errors are raised as
 `ScenarioError`, whose message names the key (`gp.beta: must be > 0, got -1`), so the CLI
 can print one line and exit with status 2.
+
+An optional `[area]` takes the survey area from a map (`planner.scenario.area`): it then
+sets the domain, the origin and `world.side_m`, and lengths are in metres.
 """
 
 from __future__ import annotations
@@ -13,13 +16,16 @@ import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from planner.scenario.families import FAMILIES
 from planner.scenario.fields import FIELD_KINDS
 from planner.scenario.grid import Grid
+
+if TYPE_CHECKING:
+    from planner.scenario.area import Area, NoFly
 
 # The names of the methods in planner.core.methods (a test keeps them the same): the
 # three methods, and ablations that each add or remove one part (docs/ablation.md).
@@ -29,6 +35,8 @@ from planner.scenario.grid import Grid
 METHODS = ("gp", "gpht", "safe", "gp+tour", "gpht+tour", "safe-mean", "safe-noroute")
 SHARING_MODES = ("none", "average", "data")
 LEARN_MODES = ("none", "ml2")
+# The most test-grid nodes along a side (domain.grid, or an area's cells).
+MAX_GRID_SIDE = 5000
 
 
 class ScenarioError(ValueError):
@@ -127,6 +135,48 @@ def _sources(key: str, v: Any) -> list[dict[str, float]]:
     return out
 
 
+def _nofly(key: str, v: Any) -> tuple[NoFly, ...]:
+    # Only a scenario with [area] gets here: shapely and pymap3d load for those alone.
+    from planner.scenario.area import AreaError, NoFly, latlon, radius
+
+    if not isinstance(v, list):
+        raise ScenarioError(f"{key}: expected [[{key}]] tables, got {v!r}")
+    out = []
+    for i, z in enumerate(v):
+        k = f"{key}[{i}]"
+        if not isinstance(z, dict):
+            raise ScenarioError(f"{k}: expected a table with polygon or circle")
+        extra = set(z) - {"polygon", "circle"}
+        if extra:
+            raise ScenarioError(f"{k}.{sorted(extra)[0]}: unknown key")
+        if ("polygon" in z) == ("circle" in z):
+            raise ScenarioError(f"{k}: needs exactly one of polygon = [[lat, lon], ...] "
+                                "or circle = [lat, lon, radius_m]")
+        try:
+            if "polygon" in z:
+                p = z["polygon"]
+                if not isinstance(p, list) or len(p) < 3:
+                    raise ScenarioError(f"{k}.polygon: expected at least 3 [lat, lon] points")
+                pairs = [_pair(_num())(f"{k}.polygon[{j}]", q) for j, q in enumerate(p)]
+                out.append(NoFly(polygon=tuple(latlon(lat, lon, f"{k}.polygon[{j}]")
+                                               for j, (lat, lon) in enumerate(pairs))))
+            else:
+                c = z["circle"]
+                if not isinstance(c, list) or len(c) != 3:
+                    raise ScenarioError(f"{k}.circle: expected [lat, lon, radius_m], got {c!r}")
+                lat, lon = latlon(_num()(f"{k}.circle[0]", c[0]), _num()(f"{k}.circle[1]", c[1]),
+                                  f"{k}.circle")
+                out.append(NoFly(circle=(lat, lon, radius(c[2], f"{k}.circle[2]"))))
+        except AreaError as exc:
+            raise ScenarioError(str(exc)) from None
+    return tuple(out)
+
+
+# Lengths whose defaults are written for the unit square: with [area] the domain is in
+# metres, so a default the user did not give is scaled by the area's longer side.
+UNIT_SQUARE_LENGTHS = (("gp", "beta"), ("hotspots", "r_min"), ("hotspots", "r_max"),
+                       ("sharing", "R_c"))
+
 # table -> key -> (check, default); a default of None means "optional, no value".
 SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
     "scenario": {
@@ -139,7 +189,7 @@ SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
     "domain": {
         "x": (_pair(_num()), (0.0, 1.0)),
         "y": (_pair(_num()), (0.0, 1.0)),
-        "grid": (_int(2, 5000), 100),
+        "grid": (_int(2, MAX_GRID_SIDE), 100),
     },
     "field": {
         "kind": (_choice(FIELD_KINDS), "paper"),
@@ -186,6 +236,23 @@ SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
         "fence_margin_m": (_num(0), 20.0),
         "homes": (_points, None),
     },
+    # The survey area from a map (planner.scenario.area). It sets the geography: the
+    # origin's lat/lon become the south-west corner of the area's lat/lon bounding box
+    # (world.origin keeps only its altitude, the ground's AMSL), the domain is the
+    # projected bounding box x = [0, W], y = [0, H] in metres, and world.side_m =
+    # max(W, H); giving domain.x, domain.y, domain.grid or world.side_m too is an error.
+    # Every length is then in metres (world.homes, field sources), and the unit-square
+    # defaults of gp.beta, gp.beta_bounds, hotspots.r_min, r_max and sharing.R_c are
+    # multiplied by max(W, H) unless given.
+    "area": {
+        # a GeoJSON Polygon/MultiPolygon/Feature/FeatureCollection (holes are no-fly
+        # zones) or a QGroundControl .plan (geoFence), relative to the scenario file
+        "file": (_str, None),
+        # the test grid's spacing in metres; default max(W, H) / 99 (100 nodes a side)
+        "cell_m": (_num(0, strict_lo=True), None),
+        # [[area.nofly]]: polygon = [[lat, lon], ...] or circle = [lat, lon, radius_m]
+        "nofly": (_nofly, ()),
+    },
     "vehicle": {
         "speed_m_s": (_num(0, 100, strict_lo=True), 10.0),
         "accel_m_s2": (_num(0, 50, strict_lo=True), 5.0),
@@ -209,6 +276,9 @@ class Scenario:
     tables: dict[str, dict[str, Any]]
     path: Path | None = None
     raw: dict[str, Any] = field(default_factory=dict)
+    # The survey area of [area], None without one. Left out of repr (which keys the
+    # sweep's saved jobs) and ==: the [area] table that made it is in `tables`.
+    area: Area | None = field(default=None, repr=False, compare=False)
 
     def __getattr__(self, name: str) -> Any:
         # Lets code read scenario.gp["alpha"] for each table in SCHEMA.
@@ -223,11 +293,16 @@ class Scenario:
 
     @property
     def grid(self) -> Grid:
-        """The test grid over the domain (`planner.scenario.grid`)."""
+        """The test grid over the domain (`planner.scenario.grid`): `domain.grid` nodes a
+        side, or with [area] nodes `area.cell_m` metres apart."""
+        if self.area is not None:
+            from planner.scenario.area import grid
+
+            return grid(self.domain["x"], self.domain["y"], self.tables["area"]["cell_m"])
         return Grid.square(self.domain["x"], self.domain["y"], self.domain["grid"])
 
     def test_points(self) -> np.ndarray:
-        """The n x n test grid X_test, row-major with y as rows (image layout)."""
+        """The test grid X_test (ny * nx, 2), row-major with y as rows (image layout)."""
         return self.grid.points()
 
     def with_overrides(self, **tables: dict[str, Any]) -> Scenario:
@@ -268,6 +343,11 @@ def validate(raw: dict[str, Any], path: Path | None = None) -> Scenario:
             for key, (check, default) in keys.items()
         }
 
+    area = _area(raw, tables, path) if "area" in raw else None
+    if area is None:
+        # An old scenario's tables (and so its repr, the key of the sweep's saved jobs)
+        # stay as they were.
+        del tables["area"]
     d, f, h, w = tables["domain"], tables["field"], tables["hotspots"], tables["world"]
     for axis in ("x", "y"):
         lo, hi = d[axis]
@@ -308,12 +388,52 @@ def validate(raw: dict[str, Any], path: Path | None = None) -> Scenario:
         for i, (x, y) in enumerate(w["homes"]):
             if not (d["x"][0] <= x <= d["x"][1] and d["y"][0] <= y <= d["y"][1]):
                 raise ScenarioError(f"world.homes[{i}]: ({x}, {y}) is outside the domain")
+            if area is not None and not area.contains(np.array([[x, y]]))[0]:
+                raise ScenarioError(f"world.homes[{i}]: ({x}, {y}) is {area.why_outside(x, y)}")
     if w["altitude_m"] > w["max_altitude_m"]:
         raise ScenarioError(
             f"world.altitude_m: above world.max_altitude_m ({w['max_altitude_m']}), "
             f"got {w['altitude_m']}"
         )
-    return Scenario(tables=tables, path=path, raw=raw)
+    return Scenario(tables=tables, path=path, raw=raw, area=area)
+
+
+def _area(raw: dict[str, Any], tables: dict[str, dict[str, Any]], path: Path | None) -> Area:
+    """Read [area], and set the domain, origin, side and scaled defaults it implies."""
+    from planner.scenario.area import AreaError, from_table, grid_size
+
+    a = tables["area"]
+    if a["file"] is None:
+        raise ScenarioError("area.file: required in [area] (a GeoJSON or QGroundControl .plan)")
+    for table, key in (("domain", "x"), ("domain", "y"), ("domain", "grid"),
+                       ("world", "side_m")):
+        if key in raw.get(table, {}):
+            raise ScenarioError(f"{table}.{key}: not allowed with [area] (the area sets it)")
+    w = tables["world"]
+    try:
+        built = from_table(a, path.parent if path else None, w["origin"][2])
+    except AreaError as exc:
+        raise ScenarioError(str(exc)) from None
+    assert built is not None
+    area, frame = built
+    width, height = frame.x_range[1], frame.y_range[1]
+    side = max(width, height)
+    tables["domain"]["x"], tables["domain"]["y"] = (0.0, width), (0.0, height)
+    w["origin"] = (frame.lat0, frame.lon0, w["origin"][2])
+    w["side_m"] = side
+    if a["cell_m"] is None:
+        a["cell_m"] = side / 99
+    nx, ny = grid_size(width, height, a["cell_m"])
+    if min(nx, ny) < 2 or max(nx, ny) > MAX_GRID_SIDE:
+        raise ScenarioError(f"area.cell_m: {a['cell_m']:g} m gives a {nx} x {ny} test grid "
+                            f"over {width:.0f} x {height:.0f} m (need 2 to {MAX_GRID_SIDE} "
+                            "nodes a side)")
+    for table, key in UNIT_SQUARE_LENGTHS:
+        if key not in raw.get(table, {}):
+            tables[table][key] = tables[table][key] * side
+    if tables["gp"]["beta_bounds"] is None:
+        tables["gp"]["beta_bounds"] = (0.01 * side, side)
+    return area
 
 
 def load(path: str | Path) -> Scenario:
@@ -339,19 +459,40 @@ def field_of(s: Scenario):
 
 def homes(s: Scenario) -> np.ndarray:
     """Each agent's start position (N, 2) in domain units: `world.homes`, else drawn
-    uniformly from the scenario seed. The stub and the offline simulator both use this,
-    so a vehicle starts where its simulated twin does."""
+    uniformly from the scenario seed (with [area], inside the allowed region). The stub
+    and the offline simulator both use this, so a vehicle starts where its simulated twin
+    does."""
     n = s.scenario["agents"]
     if s.world["homes"] is not None:
         return np.asarray(s.world["homes"][:n], dtype=float)
     rng = np.random.default_rng([s.scenario["seed"], 1])
     lo, hi = s.grid.lo, s.grid.hi
-    return lo + rng.random((n, 2)) * (hi - lo)
+    if s.area is None:
+        return lo + rng.random((n, 2)) * (hi - lo)
+    from planner.scenario.area import draw_inside
+
+    return draw_inside(s.area, n, lambda k: lo + rng.random((k, 2)) * (hi - lo))
 
 
 def initial_plans(s: Scenario) -> np.ndarray:
-    """Each agent's initial random measurement locations X_trn^i, shape (N, n_trn, 2)."""
+    """Each agent's initial random measurement locations X_trn^i, shape (N, n_trn, 2).
+
+    Uniform over the domain; with [area], a scrambled Halton sequence over the bounding
+    box (its own per agent, from the scenario seed), keeping the points in the allowed
+    region: a space-filling design, so a small or ragged area is still covered evenly."""
     n, m = s.scenario["agents"], s.scenario["n_trn"]
-    rng = np.random.default_rng([s.scenario["seed"], 2])
     lo, hi = s.grid.lo, s.grid.hi
-    return lo + rng.random((n, m, 2)) * (hi - lo)
+    if s.area is None:
+        rng = np.random.default_rng([s.scenario["seed"], 2])
+        return lo + rng.random((n, m, 2)) * (hi - lo)
+    from scipy.stats import qmc  # costly import: scenarios with [area] only
+
+    from planner.scenario.area import draw_inside
+
+    def design(agent: int) -> np.ndarray:
+        halton = qmc.Halton(d=2, scramble=True,
+                            rng=np.random.default_rng([s.scenario["seed"], 2, agent]))
+        return draw_inside(area, m, lambda k: lo + halton.random(k) * (hi - lo))
+
+    area = s.area
+    return np.stack([design(agent) for agent in range(n)])
