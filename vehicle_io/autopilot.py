@@ -13,6 +13,16 @@ Facts encoded (see /work/shared/mavlink-notes.md):
   parameter and NAV_TAKEOFF carries no altitude; the mission starts by switching to
   AUTO.MISSION (as MAVSDK does).
 - ArduPilot handles MISSION_WRITE_PARTIAL_LIST; PX4 does not.
+- Parameters: ArduPilot carries an integer parameter's value as a float (MAVLink's
+  C-cast encoding, any PARAM_SET type accepted); PX4 carries the int32's bytes in the
+  float field (bytewise encoding) and ignores a PARAM_SET whose type is not the
+  parameter's own.
+- Geofence (a FENCE mission, see fence.py): ArduPilot checks it only with FENCE_ENABLE
+  = 1 and FENCE_TYPE bit 4 ("Inclusion/Exclusion Circles+Polygons" in AC_Fence.cpp; bit
+  1 is the altitude ceiling, 2 the circle around home, 8 the floor), and acts by
+  FENCE_ACTION (0 report only, 1 RTL or land, 2 land). PX4 checks an uploaded fence
+  whenever GF_ACTION is not 0 (None) and acts by it (1 warning, 2 hold, 3 return,
+  5 land; geofence_params.c). `enable_fence` defaults to the return on both.
 - Anything that is not ArduPilot is treated like PX4, as MAVSDK does.
 """
 
@@ -41,6 +51,17 @@ class Autopilot:
     # MISSION_WRITE_PARTIAL_LIST: ArduPilot handles it (GCS_MAVLink's mission protocol);
     # PX4's mavlink_mission does not, so it always gets whole missions.
     partial_writes: bool = False
+    # Integer parameters' values as the int32's bytes in PARAM_SET/PARAM_VALUE's float
+    # (PX4) rather than converted to a float (ArduPilot).
+    param_bytewise: bool = False
+    # Geofence parameters: the switch (None: a fence is checked once uploaded), the
+    # FENCE_TYPE-like bitmask and the bit that turns the uploaded polygons and circles
+    # on, and the action parameter with its value for each role.
+    fence_enable_param: str | None = None
+    fence_type_param: str | None = None
+    fence_type_bit: int = 0
+    fence_action_param: str = ""
+    fence_actions: dict[str, int] | None = None
 
     @staticmethod
     def from_heartbeat(autopilot: int) -> Autopilot:
@@ -96,6 +117,11 @@ ARDUPILOT = Autopilot(
     starts_with_mission_start=True,
     takeoff_mode="guided",
     partial_writes=True,
+    fence_enable_param="FENCE_ENABLE",
+    fence_type_param="FENCE_TYPE",
+    fence_type_bit=4,  # AC_FENCE_TYPE_POLYGON: the uploaded polygons and circles
+    fence_action_param="FENCE_ACTION",
+    fence_actions={"report": 0, "rtl": 1, "land": 2},  # 1: "RTL or Land"
 )
 
 PX4 = Autopilot(
@@ -113,4 +139,8 @@ PX4 = Autopilot(
     takeoff_alt_param="MIS_TAKEOFF_ALT",
     starts_with_mission_start=False,
     takeoff_mode=None,
+    param_bytewise=True,
+    fence_action_param="GF_ACTION",
+    # 1 is "Warning": PX4 reports the breach and flies on (0 would not check at all)
+    fence_actions={"report": 1, "hold": 2, "rtl": 3, "land": 5},
 )

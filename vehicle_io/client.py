@@ -25,7 +25,13 @@ events produced meanwhile are kept and returned by the next `poll`. Do not call 
 Errors: every failure raises a `vehicle_io.errors.VehicleIOError` (a `GphtError`) whose
 message is one line fit for the user: `NoHeartbeatError`, `WrongSystemIdError`,
 `CommandError`, `MissionError`, `MissionRejectedError` (`.result_name`, e.g.
-"MAV_MISSION_OUT_OF_BOUNDS").
+"MAV_MISSION_OUT_OF_BOUNDS"; a refused geofence is one too, e.g. "fence rejected by
+system 1: MAV_MISSION_ERROR").
+
+Geofences (`fence.Fence`): `upload_fence`, `download_fence`, `clear_fence` move them with
+the same mission protocol (mission type FENCE); `enable_fence(action)` sets the
+autopilot's parameters so that it checks the fence and acts on a breach (see
+`autopilot`: FENCE_ENABLE / FENCE_TYPE / FENCE_ACTION on ArduPilot, GF_ACTION on PX4).
 
 Mission numbering depends on the autopilot (`v.autopilot.home_is_item0`): on ArduPilot
 item 0 is home and waypoint i is seq i+1; on PX4 waypoint i is seq i. `Reached.seq` and
@@ -40,12 +46,15 @@ from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 from .autopilot import Autopilot
-from .commands import CommandTx, ParamSetTx
+from .commands import CommandTx, ParamReadTx, ParamSetTx
 from .errors import CommandError, NotReachedError, VehicleIOError
+from .fence import Fence, fence_from_items, fence_items
 from .items import MissionItem, build_waypoint_mission, changed_span
 from .link import AUTOPILOT_COMPONENT, DEFAULT_SOURCE_COMPONENT, DEFAULT_SOURCE_SYSTEM, Link
 from .mav import mavlink
 from .mission import (
+    FENCE,
+    MISSION,
     MISSION_RETRIES,
     MISSION_TIMEOUT_S,
     ClearTx,
@@ -228,9 +237,16 @@ class Vehicle:
                        retries=retries)  # fmt: skip
         return self.run(tx)
 
-    def set_param(self, name: str, value: float) -> None:
-        """PARAM_SET a float parameter, confirmed by PARAM_VALUE."""
-        self.run(ParamSetTx(self.link, self.target_system, self.target_component, name, value))
+    def set_param(self, name: str, value: float, *, integer: bool = False) -> None:
+        """PARAM_SET a float parameter (with `integer`, an integer one, encoded as the
+        autopilot carries integers), confirmed by PARAM_VALUE."""
+        self.run(ParamSetTx(self.link, self.target_system, self.target_component, name, value,
+                            integer=integer, bytewise=self.autopilot.param_bytewise))
+
+    def get_param(self, name: str) -> float:
+        """A parameter's value (PARAM_REQUEST_READ, answered by PARAM_VALUE)."""
+        return self.run(ParamReadTx(self.link, self.target_system, self.target_component,
+                                    name, bytewise=self.autopilot.param_bytewise))
 
     def request_rates(self, rates_hz: dict[int, float]) -> None:
         """MAV_CMD_SET_MESSAGE_INTERVAL for each message id; refusals go to `rate_errors`."""
@@ -457,15 +473,17 @@ class Vehicle:
         return build_waypoint_mission(points, self.autopilot, acceptance_m, self.telemetry.home)
 
     def upload_mission(self, items: Sequence[MissionItem], *, timeout: float = MISSION_TIMEOUT_S,
-                       retries: int = MISSION_RETRIES,
-                       span: tuple[int, int] | None = None) -> int:  # fmt: skip
+                       retries: int = MISSION_RETRIES, span: tuple[int, int] | None = None,
+                       mission_type: int = MISSION) -> int:  # fmt: skip
         """Upload `items` (seq 0..n-1, home first on ArduPilot); returns the count once the
         vehicle answers MISSION_ACK(ACCEPTED). Raises `MissionRejectedError` (error ACK) or
         `MissionError` (timeout, protocol error). `timeout` is per step (devguide: 1.5 s);
         `retries` is how many timeouts in a row are tolerated. With `span = (a, b)` only
-        items a..b go up (MISSION_WRITE_PARTIAL_LIST; see `update_mission`)."""
+        items a..b go up (MISSION_WRITE_PARTIAL_LIST; see `update_mission`).
+        `mission_type`: MAV_MISSION_TYPE_MISSION, or FENCE / RALLY for items of that type."""
         ids = (self.link, self.target_system, self.target_component)
-        return self.run(UploadTx(*ids, items, timeout=timeout, retries=retries, span=span))
+        return self.run(UploadTx(*ids, items, timeout=timeout, retries=retries, span=span,
+                                 mission_type=mission_type))  # fmt: skip
 
     def update_mission(self, on_board: Sequence[MissionItem] | None,
                        items: Sequence[MissionItem]) -> str:
@@ -484,13 +502,52 @@ class Vehicle:
         return "full" if span is None else f"partial {span[0]}..{span[1]}"
 
     def download_mission(self, *, timeout: float = MISSION_TIMEOUT_S,
-                         retries: int = MISSION_RETRIES) -> list[MissionItem]:  # fmt: skip
-        """The vehicle's current mission, as `MissionItem`s (home first on ArduPilot)."""
+                         retries: int = MISSION_RETRIES,
+                         mission_type: int = MISSION) -> list[MissionItem]:  # fmt: skip
+        """The vehicle's current mission, as `MissionItem`s (home first on ArduPilot), or
+        its items of another `mission_type`."""
         ids = (self.link, self.target_system, self.target_component)
-        return self.run(DownloadTx(*ids, timeout=timeout, retries=retries))
+        return self.run(DownloadTx(*ids, timeout=timeout, retries=retries,
+                                   mission_type=mission_type))  # fmt: skip
 
     def clear_mission(self, *, timeout: float = MISSION_TIMEOUT_S,
-                      retries: int = MISSION_RETRIES) -> None:  # fmt: skip
-        """MISSION_CLEAR_ALL, confirmed by MISSION_ACK(ACCEPTED)."""
+                      retries: int = MISSION_RETRIES, mission_type: int = MISSION) -> None:
+        """MISSION_CLEAR_ALL (of `mission_type`), confirmed by MISSION_ACK(ACCEPTED)."""
         ids = (self.link, self.target_system, self.target_component)
-        self.run(ClearTx(*ids, timeout=timeout, retries=retries))
+        self.run(ClearTx(*ids, timeout=timeout, retries=retries, mission_type=mission_type))
+
+    # --- geofence ------------------------------------------------------------------------
+    def upload_fence(self, fence: Fence, **kw: Any) -> int:
+        """Upload `fence` as a FENCE mission (an empty fence clears the vehicle's);
+        returns the item count. A refusal raises `MissionRejectedError` naming the
+        MAV_MISSION_RESULT; the vehicle then keeps its old fence. `kw`: `timeout`,
+        `retries` as for `upload_mission`."""
+        return self.upload_mission(fence_items(fence), mission_type=FENCE, **kw)
+
+    def download_fence(self, **kw: Any) -> Fence:
+        """The vehicle's geofence (`MissionError` if it holds shapes a `Fence` cannot,
+        such as inclusion circles)."""
+        return fence_from_items(self.download_mission(mission_type=FENCE, **kw))
+
+    def clear_fence(self, **kw: Any) -> None:
+        """Remove the vehicle's geofence (MISSION_CLEAR_ALL of type FENCE)."""
+        self.clear_mission(mission_type=FENCE, **kw)
+
+    def enable_fence(self, action: str = "rtl") -> None:
+        """Make the vehicle check its uploaded geofence and, on a breach, do `action`:
+        "report" (tell and fly on), "rtl" or "land" (PX4 also "hold"). ArduPilot:
+        FENCE_ACTION, then FENCE_TYPE with the polygon bit added to the fences already
+        configured (an altitude ceiling stays), then FENCE_ENABLE = 1. PX4: GF_ACTION
+        (its fence is checked whenever one is uploaded and the action is not None).
+        Each parameter is confirmed by its PARAM_VALUE echo (else `CommandError`)."""
+        ap = self.autopilot
+        actions = ap.fence_actions or {}
+        if action not in actions:
+            raise ValueError(f"{ap.name} has no fence action {action!r} "
+                             f"(actions: {', '.join(actions)})")
+        self.set_param(ap.fence_action_param, actions[action], integer=True)
+        if ap.fence_type_param:
+            kinds = int(self.get_param(ap.fence_type_param))
+            self.set_param(ap.fence_type_param, kinds | ap.fence_type_bit, integer=True)
+        if ap.fence_enable_param:
+            self.set_param(ap.fence_enable_param, 1, integer=True)

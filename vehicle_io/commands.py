@@ -1,4 +1,5 @@
-"""COMMAND_LONG / COMMAND_INT and PARAM_SET as transactions with acknowledgement.
+"""COMMAND_LONG / COMMAND_INT, PARAM_SET and PARAM_REQUEST_READ as transactions with
+acknowledgement.
 
 A command is sent, then re-sent every `timeout` seconds (COMMAND_LONG with its
 `confirmation` field incremented, so the vehicle can tell a retry from a new command)
@@ -6,11 +7,16 @@ until a matching COMMAND_ACK arrives from the commanded system and component: sa
 `command`, target fields 0 or ours. MAV_RESULT_IN_PROGRESS keeps waiting without
 counting a retry; any result but ACCEPTED raises `CommandError` naming the result.
 Defaults follow MAVSDK (0.5 s, 3 retries) but a little more patient.
+
+Parameters are confirmed by the PARAM_VALUE echo. An integer parameter travels in the
+message's float field either converted (ArduPilot: 3 is 3.0) or as the int32's own
+bytes (PX4, `bytewise`); `encode_param` / `decode_param` do both.
 """
 
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Sequence
 
 from .errors import CommandError
@@ -100,43 +106,58 @@ class CommandTx(Transaction):
         self._send(now)
 
 
-class ParamSetTx(Transaction):
-    """PARAM_SET of a float parameter, confirmed by the PARAM_VALUE echo."""
+_FLOAT_TYPES = (mavlink.MAV_PARAM_TYPE_REAL32, mavlink.MAV_PARAM_TYPE_REAL64)
+
+
+def encode_param(value: float, integer: bool, bytewise: bool) -> tuple[float, int]:
+    """(PARAM_SET.param_value, param_type) for a value; see the module doc."""
+    if not integer:
+        return float(value), mavlink.MAV_PARAM_TYPE_REAL32
+    n = int(round(value))
+    if bytewise:
+        return struct.unpack("<f", struct.pack("<i", n))[0], mavlink.MAV_PARAM_TYPE_INT32
+    return float(n), mavlink.MAV_PARAM_TYPE_INT32
+
+
+def decode_param(msg, bytewise: bool) -> float:
+    """A PARAM_VALUE's value as a number (an integer parameter's bytes decoded when the
+    autopilot sends them bytewise)."""
+    if bytewise and msg.param_type not in _FLOAT_TYPES:
+        return float(struct.unpack("<i", struct.pack("<f", msg.param_value))[0])
+    return float(msg.param_value)
+
+
+def _param_name(msg) -> str:
+    return msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id
+
+
+class _ParamTx(Transaction):
+    """Sends until a PARAM_VALUE named `name` comes from the target, or gives up."""
 
     def __init__(self, link: Link, target_system: int, target_component: int, name: str,
-                 value: float, *, timeout: float = COMMAND_TIMEOUT_S,
-                 retries: int = COMMAND_RETRIES) -> None:  # fmt: skip
+                 bytewise: bool, timeout: float, retries: int) -> None:  # fmt: skip
         super().__init__(link, target_system, target_component)
         if len(name) > 16:
             raise ValueError(f"parameter name {name!r} is longer than 16 characters")
-        self.name, self.value = name, float(value)
+        self.name, self.bytewise = name, bytewise
         self.timeout, self.retries = timeout, retries
         self.sent = 0
         self.deadline = 0.0
 
+    def _request(self) -> None:
+        raise NotImplementedError
+
     def _send(self, now: float) -> None:
-        self.mav.param_set_send(self.target_system, self.target_component,
-                                self.name.encode(), self.value,
-                                mavlink.MAV_PARAM_TYPE_REAL32)  # fmt: skip
+        self._request()
         self.sent += 1
         self.deadline = now + self.timeout
 
     def start(self, now: float) -> None:
         self._send(now)
 
-    def handle(self, msg, now: float) -> None:
-        if msg.get_type() != "PARAM_VALUE" or msg.get_srcSystem() != self.target_system:
-            return
-        name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id
-        if name != self.name:
-            return
-        # float32 on the wire: compare at that precision
-        if not math.isclose(msg.param_value, self.value, rel_tol=1e-6, abs_tol=1e-6):
-            raise CommandError(
-                f"parameter {self.name}: system {self.target_system} kept "
-                f"{msg.param_value:g} instead of {self.value:g}"
-            )
-        self.finish(msg)
+    def _echo(self, msg) -> bool:
+        return (msg.get_type() == "PARAM_VALUE" and msg.get_srcSystem() == self.target_system
+                and _param_name(msg) == self.name)  # fmt: skip
 
     def tick(self, now: float) -> None:
         if now < self.deadline:
@@ -147,3 +168,51 @@ class ParamSetTx(Transaction):
                 f"after {self.sent} tries"
             )
         self._send(now)
+
+
+class ParamReadTx(_ParamTx):
+    """PARAM_REQUEST_READ by name; `result` is the value (decoded, see `decode_param`)."""
+
+    def __init__(self, link: Link, target_system: int, target_component: int, name: str, *,
+                 bytewise: bool = False, timeout: float = COMMAND_TIMEOUT_S,
+                 retries: int = COMMAND_RETRIES) -> None:  # fmt: skip
+        super().__init__(link, target_system, target_component, name, bytewise, timeout,
+                         retries)  # fmt: skip
+
+    def _request(self) -> None:
+        self.mav.param_request_read_send(self.target_system, self.target_component,
+                                         self.name.encode(), -1)  # fmt: skip
+
+    def handle(self, msg, now: float) -> None:
+        if self._echo(msg):
+            self.finish(decode_param(msg, self.bytewise))
+
+
+class ParamSetTx(_ParamTx):
+    """PARAM_SET of a parameter (float, or with `integer` an integer one, encoded the
+    autopilot's way), confirmed by the PARAM_VALUE echo; `result` is that message."""
+
+    def __init__(self, link: Link, target_system: int, target_component: int, name: str,
+                 value: float, *, integer: bool = False, bytewise: bool = False,
+                 timeout: float = COMMAND_TIMEOUT_S,
+                 retries: int = COMMAND_RETRIES) -> None:  # fmt: skip
+        super().__init__(link, target_system, target_component, name, bytewise, timeout,
+                         retries)  # fmt: skip
+        self.value = float(int(round(value))) if integer else float(value)
+        self.wire = encode_param(value, integer, bytewise)
+
+    def _request(self) -> None:
+        self.mav.param_set_send(self.target_system, self.target_component,
+                                self.name.encode(), *self.wire)  # fmt: skip
+
+    def handle(self, msg, now: float) -> None:
+        if not self._echo(msg):
+            return
+        got = decode_param(msg, self.bytewise)
+        # float32 on the wire: compare at that precision
+        if not math.isclose(got, self.value, rel_tol=1e-6, abs_tol=1e-6):
+            raise CommandError(
+                f"parameter {self.name}: system {self.target_system} kept "
+                f"{got:g} instead of {self.value:g}"
+            )
+        self.finish(msg)

@@ -21,6 +21,10 @@ Clear: MISSION_CLEAR_ALL answered by MISSION_ACK. Set current without a command:
 MISSION_SET_CURRENT answered by MISSION_CURRENT (for autopilots without
 MAV_CMD_DO_SET_MISSION_CURRENT).
 
+Every message of a transfer carries its mission_type (MISSION, FENCE or RALLY), and
+replies of another type are not ours: the same transactions move waypoint missions and
+geofences (fence.py). Errors name what was moved ("mission", "fence", "rally points").
+
 Timeouts follow the devguide (1.5 s default, 5 retries).
 """
 
@@ -38,6 +42,8 @@ MISSION_TIMEOUT_S = 1.5
 RESEND_S = 0.25  # the devguide's per-item timeout
 MISSION_RETRIES = 5
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION
+FENCE = mavlink.MAV_MISSION_TYPE_FENCE
+_WHAT = {MISSION: "mission", FENCE: "fence", mavlink.MAV_MISSION_TYPE_RALLY: "rally points"}
 
 
 def check_items(items: Sequence[MissionItem]) -> None:
@@ -58,6 +64,7 @@ class _MissionTx(Transaction):
                  mission_type: int, timeout: float, retries: int) -> None:  # fmt: skip
         super().__init__(link, target_system, target_component)
         self.mission_type, self.timeout, self.retries = mission_type, timeout, retries
+        self.what = _WHAT.get(mission_type, f"mission type {mission_type}")
         self.deadline = 0.0
         self.misses = 0  # timeouts in a row without progress
 
@@ -80,7 +87,7 @@ class _MissionTx(Transaction):
         self.misses += 1
         if self.misses > self.retries:
             raise MissionError(
-                f"mission {what}: system {self.target_system} did not answer "
+                f"{self.what} {what}: system {self.target_system} did not answer "
                 f"({self.misses} timeouts of {self.timeout:g} s)"
             )
         self.deadline = now + self.timeout
@@ -98,6 +105,9 @@ class UploadTx(_MissionTx):
         super().__init__(link, target_system, target_component, mission_type, timeout, retries)
         self.items = list(items)
         check_items(self.items)
+        if self.items and self.items[0].mission_type != mission_type:
+            raise MissionError(f"{self.what} upload of items of mission_type "
+                               f"{self.items[0].mission_type}")
         if span is not None and not 0 <= span[0] <= span[1] < len(self.items):
             raise MissionError(f"partial upload of items {span[0]}..{span[1]} of a "
                                f"{len(self.items)}-item mission")
@@ -124,7 +134,7 @@ class UploadTx(_MissionTx):
             seq = msg.seq
             if seq not in self.wanted:
                 raise MissionError(
-                    f"mission upload: system {self.target_system} asked for item {seq} "
+                    f"{self.what} upload: system {self.target_system} asked for item {seq} "
                     f"of {len(self.items)}"
                     + (f" in a partial write of {self.span[0]}..{self.span[1]}"
                        if self.span else "")
@@ -142,7 +152,7 @@ class UploadTx(_MissionTx):
                     return  # a late duplicate ACK of the previous upload, not ours
                 if len(self.requested) < len(self.wanted):
                     raise MissionError(
-                        f"mission upload: system {self.target_system} accepted after "
+                        f"{self.what} upload: system {self.target_system} accepted after "
                         f"{len(self.requested)} of {len(self.wanted)} items (protocol error)"
                     )
                 self.finish(len(self.wanted))
@@ -154,7 +164,7 @@ class UploadTx(_MissionTx):
                 return
             name = _result_name(msg.type)
             raise MissionRejectedError(
-                f"mission rejected by system {self.target_system}: {name}", msg.type, name
+                f"{self.what} rejected by system {self.target_system}: {name}", msg.type, name
             )
 
     def tick(self, now: float) -> None:
@@ -229,7 +239,7 @@ class DownloadTx(_MissionTx):
         elif self._is_reply(msg, "MISSION_ACK") and msg.type != mavlink.MAV_MISSION_ACCEPTED:
             name = _result_name(msg.type)
             raise MissionRejectedError(
-                f"mission download refused by system {self.target_system}: {name}",
+                f"{self.what} download refused by system {self.target_system}: {name}",
                 msg.type, name,
             )  # fmt: skip
 
@@ -260,7 +270,8 @@ class ClearTx(_MissionTx):
         if msg.type != mavlink.MAV_MISSION_ACCEPTED:
             name = _result_name(msg.type)
             raise MissionRejectedError(
-                f"mission clear refused by system {self.target_system}: {name}", msg.type, name
+                f"{self.what} clear refused by system {self.target_system}: {name}", msg.type,
+                name,
             )
         self.finish(True)
 
