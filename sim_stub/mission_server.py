@@ -17,9 +17,15 @@ timeout, each autopilot its own way (measured on SITL, docs/sitl-behaviours.md):
   MISSION_REQUEST until the ground station shows it speaks MISSION_ITEM_INT (or refuses
   the request with MISSION_ACK UNSUPPORTED, as MAVSDK does).
 
+Geofences (mission type FENCE) go through the same upload, download and clear, with
+every request and ACK of the transfer carrying that type; what is stored and judged is
+`geofence.Geofence`'s. Both autopilots replace a fence whole once its upload is
+complete: ArduPilot judges the whole fence then (MAV_MISSION_ERROR with its texts), PX4
+each item as it comes. Partial writes and the rally type are answered UNSUPPORTED.
+
 `ItemChecker` turns a received item into a `MissionItem` with a local target, or names
 the MAV_MISSION_RESULT that rejects it (unsupported command or frame, outside the
-geofence, above the altitude limit).
+operating area, above the altitude limit).
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_stub import personality as pm
+from sim_stub.geofence import FENCE, MAX_FENCE_ITEMS, Geofence
 from sim_stub.vehicle import (
     MISSION_COMMANDS,
     NAV_LAND,
@@ -120,6 +127,7 @@ class _Upload:
     last_tx: float  # when the expected item was last requested
     last_rx: float  # when the upload last made progress
     start: int = 0  # a partial write's first index (MISSION_WRITE_PARTIAL_LIST)
+    mission_type: int = MISSION
 
     @property
     def expected(self) -> int:
@@ -138,8 +146,10 @@ class MissionServer:
         on_change: Callable[[], None],
         text: Callable[..., None],
         on_reject: Callable[[], None] | None = None,
+        fence: Geofence | None = None,
     ) -> None:
         self.mav = mav
+        self.fence = fence  # None: the FENCE type is answered UNSUPPORTED
         self.on_reject = on_reject  # counts every error MISSION_ACK we send
         self.vehicle = vehicle
         self.p = vehicle.personality
@@ -150,7 +160,7 @@ class MissionServer:
         self.text = text
         self.upload: _Upload | None = None
         self.int_mode = False  # PX4: the ground station spoke MISSION_*_INT
-        self._last_done: tuple[tuple[int, int], int] | None = None  # (peer, count)
+        self._last_done: tuple[tuple[int, int], int, int] | None = None  # peer, count, type
 
     # ---- helpers ------------------------------------------------------------------
 
@@ -161,18 +171,26 @@ class MissionServer:
 
     def _request(self, up: _Upload, now: float) -> None:
         if self.p.request_int and self.int_mode:
-            self.mav.mission_request_int_send(up.peer[0], up.peer[1], up.expected, MISSION)
+            self.mav.mission_request_int_send(up.peer[0], up.peer[1], up.expected,
+                                              up.mission_type)  # fmt: skip
         else:
-            self.mav.mission_request_send(up.peer[0], up.peer[1], up.expected, MISSION)
+            self.mav.mission_request_send(up.peer[0], up.peer[1], up.expected, up.mission_type)
         up.last_tx = now
 
-    def _accepted(self, peer: tuple[int, int]) -> None:
-        self._ack(peer, mavlink.MAV_MISSION_ACCEPTED)
+    def _accepted(self, peer: tuple[int, int], mission_type: int = MISSION) -> None:
+        self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, mission_type)
+        if mission_type != MISSION:
+            return
         if self.ardupilot:
             self.text("Flight plan received")
         self.on_change()
 
-    def download_items(self) -> list[MissionItem]:
+    def _supported(self, mission_type: int) -> bool:
+        return mission_type == MISSION or (mission_type == FENCE and self.fence is not None)
+
+    def download_items(self, mission_type: int = MISSION) -> list[MissionItem]:
+        if mission_type == FENCE and self.fence is not None:
+            return list(self.fence.items)
         if self.ardupilot:
             return [self.home_item(), *self.vehicle.mission[1:]]
         return list(self.vehicle.mission)
@@ -185,7 +203,7 @@ class MissionServer:
         peer = (m.get_srcSystem(), m.get_srcComponent())
         mission_type = getattr(m, "mission_type", MISSION)
         if kind in ("MISSION_COUNT", "MISSION_REQUEST_LIST", "MISSION_CLEAR_ALL") and (
-            mission_type != MISSION
+            not self._supported(mission_type)
         ):
             self._ack(peer, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)
             return True
@@ -199,14 +217,17 @@ class MissionServer:
             self._on_item(m, peer, now)
         elif kind in ("MISSION_REQUEST_LIST", "MISSION_REQUEST_INT", "MISSION_REQUEST"):
             if self.ardupilot and self.upload is not None and kind != "MISSION_REQUEST":
-                self._ack(peer, mavlink.MAV_MISSION_DENIED)  # no reading while writing
+                self._ack(peer, mavlink.MAV_MISSION_DENIED, mission_type)  # no reading now
             elif kind == "MISSION_REQUEST_LIST":
-                self.mav.mission_count_send(peer[0], peer[1], len(self.download_items()),
-                                            MISSION)  # fmt: skip
+                count = len(self.download_items(mission_type))
+                self.mav.mission_count_send(peer[0], peer[1], count, mission_type)
             else:
                 self._on_request(m, peer, kind == "MISSION_REQUEST_INT")
         elif kind == "MISSION_CLEAR_ALL":
-            self._on_clear(peer)
+            if mission_type == FENCE:
+                self._on_clear_fence(peer)
+            else:
+                self._on_clear(peer)
         elif kind == "MISSION_SET_CURRENT":
             if self.vehicle.set_current(m.seq):
                 self.on_change()
@@ -224,17 +245,21 @@ class MissionServer:
             return False
         return True
 
-    def _busy(self, peer: tuple[int, int]) -> bool:
+    def _busy(self, peer: tuple[int, int], mission_type: int = MISSION) -> bool:
         """Another ground station is uploading: one uploader at a time."""
         if self.upload is not None and self.upload.peer != peer:
-            self._ack(peer, mavlink.MAV_MISSION_DENIED)
+            self._ack(peer, mavlink.MAV_MISSION_DENIED, mission_type)
             return True
         return False
 
     def _on_count(self, m, peer: tuple[int, int], now: float) -> None:
-        if self._busy(peer):
+        mission_type = getattr(m, "mission_type", MISSION)
+        if self._busy(peer, mission_type):
             return
         self.upload = None  # the same uploader may start again
+        if mission_type == FENCE:
+            self._on_fence_count(m, peer, now)
+            return
         if m.count > MAX_ITEMS:
             self._ack(peer, mavlink.MAV_MISSION_NO_SPACE)
             if self.ardupilot:
@@ -249,6 +274,37 @@ class MissionServer:
             return
         self.upload = _Upload(peer, m.count, [], now, now)
         self._request(self.upload, now)
+
+    def _on_fence_count(self, m, peer: tuple[int, int], now: float) -> None:
+        """Both autopilots collect a fence and replace the old one once it is whole."""
+        if m.count > MAX_FENCE_ITEMS:
+            self._ack(peer, mavlink.MAV_MISSION_NO_SPACE, FENCE)
+            return
+        if m.count == 0:
+            self._fence_complete(peer, [])
+            return
+        self.upload = _Upload(peer, m.count, [], now, now, mission_type=FENCE)
+        self._request(self.upload, now)
+
+    def _fence_complete(self, peer: tuple[int, int], items: list[MissionItem]) -> None:
+        assert self.fence is not None
+        texts = self.fence.complete(items)
+        for t in texts:
+            self.text(t, mavlink.MAV_SEVERITY_WARNING)
+        if texts:
+            self._ack(peer, mavlink.MAV_MISSION_ERROR, FENCE)  # the old fence stays
+            return
+        self._last_done = (peer, len(items), FENCE)
+        self._accepted(peer, FENCE)
+
+    def _on_clear_fence(self, peer: tuple[int, int]) -> None:
+        assert self.fence is not None
+        if self.ardupilot and self._busy(peer, FENCE):
+            return
+        if self.upload is not None and self.upload.mission_type == FENCE:
+            self.upload = None
+        self.fence.clear()
+        self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, FENCE)
 
     def _on_partial(self, m, peer: tuple[int, int], now: float) -> None:
         """ArduPilot's checks: no other transfer running, start <= end <= item count
@@ -270,30 +326,40 @@ class MissionServer:
 
     def _on_item(self, m, peer: tuple[int, int], now: float) -> None:
         up = self.upload
+        mission_type = getattr(m, "mission_type", MISSION)
+        if up is not None and up.mission_type != mission_type:
+            up = None  # no transfer of this type runs
         if up is None:
-            if not self.ardupilot and self._last_done == (peer, m.seq + 1):
-                self._ack(peer, mavlink.MAV_MISSION_ACCEPTED)  # PX4: our ACK was lost
+            if not self.ardupilot and self._last_done == (peer, m.seq + 1, mission_type):
+                self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, mission_type)  # our ACK was lost
                 return
             if not self.ardupilot:
                 self.text("IGN MISSION_ITEM: No transfer", mavlink.MAV_SEVERITY_CRITICAL)
-            self._ack(peer, mavlink.MAV_MISSION_ERROR)
+            self._ack(peer, mavlink.MAV_MISSION_ERROR, mission_type)
             return
         if up.peer != peer:
             if self.ardupilot:
-                self._ack(peer, mavlink.MAV_MISSION_DENIED)
+                self._ack(peer, mavlink.MAV_MISSION_DENIED, mission_type)
             return  # PX4 ignores items from anyone but its transfer partner
         if m.seq != up.expected:
             if self.ardupilot:  # the upload goes on; the vehicle re-requests on its timer
-                self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE)
+                self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE, mission_type)
             return
         if m.get_type() == "MISSION_ITEM_INT":
             self.int_mode = True
-        item, result = self.checker.check(m, self.p)
-        if item is None or (self.ardupilot and not self.vehicle.write_item(item)):
+        fence = mission_type == FENCE and self.fence is not None
+        if fence:
+            item, result = self.fence.check_item(m)
+            stored = True  # kept aside until the fence is whole
+        else:
+            item, result = self.checker.check(m, self.p)
+            stored = item is not None and (not self.ardupilot or self.vehicle.write_item(item))
+        if item is None or not stored:
             self.upload = None  # PX4 keeps its old mission; ArduPilot keeps what it stored
-            self._ack(peer, result if item is None else mavlink.MAV_MISSION_ERROR)
-            name = mavlink.enums["MAV_MISSION_RESULT"][result].name
-            self.text(f"Mission item {m.seq} rejected: {name}")
+            self._ack(peer, result if item is None else mavlink.MAV_MISSION_ERROR, mission_type)
+            if not fence:
+                name = mavlink.enums["MAV_MISSION_RESULT"][result].name
+                self.text(f"Mission item {m.seq} rejected: {name}")
             return
         up.items.append(item)
         up.last_rx = now
@@ -301,7 +367,10 @@ class MissionServer:
             self._request(up, now)
             return
         self.upload = None
-        self._last_done = (peer, up.start + up.count)
+        if fence:
+            self._fence_complete(peer, up.items)
+            return
+        self._last_done = (peer, up.start + up.count, MISSION)
         if not self.ardupilot:
             self.vehicle.replace_mission(up.items)
         self._accepted(peer)
@@ -318,23 +387,29 @@ class MissionServer:
 
     def _on_request(self, m, peer: tuple[int, int], as_int: bool) -> None:
         self.int_mode = as_int
-        items = self.download_items()
+        mission_type = getattr(m, "mission_type", MISSION)
+        if not self._supported(mission_type):
+            self._ack(peer, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)
+            return
+        items = self.download_items(mission_type)
         if not 0 <= m.seq < len(items):
-            self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE)
+            self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE, mission_type)
             return
         it = items[m.seq]
         v = self.vehicle
         current = 1 if m.seq == v.current and (v.loaded or not self.ardupilot) else 0
+        if mission_type != MISSION:
+            current = 0
         if as_int:
             self.mav.mission_item_int_send(
                 peer[0], peer[1], it.seq, it.frame, it.command, current, it.autocontinue,
-                it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, MISSION,
+                it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, mission_type,
             )
         else:
             self.mav.mission_item_send(
                 peer[0], peer[1], it.seq, it.frame, it.command, current, it.autocontinue,
                 it.param1, it.param2, it.param3, it.param4, it.x / 1e7, it.y / 1e7, it.z,
-                MISSION,
+                mission_type,
             )
 
     def tick(self, now: float) -> None:
@@ -346,8 +421,9 @@ class MissionServer:
         if now - up.last_rx >= self.p.upload_timeout_s:
             self.upload = None
             if self.ardupilot:
-                self._ack(up.peer, mavlink.MAV_MISSION_OPERATION_CANCELLED)
-                self.text("Mission upload timeout", mavlink.MAV_SEVERITY_WARNING)
+                self._ack(up.peer, mavlink.MAV_MISSION_OPERATION_CANCELLED, up.mission_type)
+                what = "Fence" if up.mission_type == FENCE else "Mission"
+                self.text(f"{what} upload timeout", mavlink.MAV_SEVERITY_WARNING)
             else:
                 self.text("Operation timeout", mavlink.MAV_SEVERITY_CRITICAL)
             return

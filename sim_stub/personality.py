@@ -5,8 +5,8 @@ and DO_SET_MODE parameters), its mission numbering (ArduPilot's item 0 is home),
 message it requests mission items with, its parameter names, and the facts measured on
 SITL that the rest of the stub acts on (docs/sitl-behaviours.md): whether it streams
 unasked, how it refuses to arm, its status texts, its reboot rule and its mission
-protocol. Everything else in the stub is shared and speaks in the canonical mode names
-used here.
+protocol, and its geofence rules (`FenceRules`, from the autopilots' sources).
+Everything else in the stub is shared and speaks in the canonical mode names used here.
 """
 
 from __future__ import annotations
@@ -26,12 +26,13 @@ ParamMap = dict[str, tuple[str, float]]
 
 M = mavlink
 # ArduCopter's REQUEST_DATA_STREAM groups (its SRn_ streams) for the messages the stub
-# sends, from GCS_MAVLink_Parameters.cpp; EXTENDED_SYS_STATE and HOME_POSITION are in
+# sends, from GCS_MAVLink_Parameters.cpp (FENCE_STATUS only while the fence is
+# enabled); EXTENDED_SYS_STATE and HOME_POSITION are in
 # none, only SET_MESSAGE_INTERVAL starts them.
 ARDUPILOT_DATA_STREAMS: dict[int, tuple[int, ...]] = {
     M.MAV_DATA_STREAM_EXTENDED_STATUS: (
         M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_MISSION_CURRENT,
-        M.MAVLINK_MSG_ID_GPS_RAW_INT,
+        M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_FENCE_STATUS,
     ),
     M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,),
     M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
@@ -48,6 +49,68 @@ class Texts:
     landed: str  # disarmed after touching down
     mission_done: str | None
     reached: str | None  # "{seq}" is the item reached
+
+
+@dataclass(frozen=True)
+class FenceRules:
+    """How an autopilot treats an uploaded geofence (sim_stub.geofence) and a breach.
+
+    ArduCopter (AC_Fence.cpp, ArduCopter/fence.cpp, GCS_Fence.cpp): checked with
+    FENCE_ENABLE = 1 and bit 4 of FENCE_TYPE; a new breach sends FENCE_STATUS and the
+    NOTICE "Polygon fence breached" (AC_Fence::print_fence_message; the uploaded
+    polygons and circles are all its "Polygon" fence), leaving it "Fence breach
+    cleared"; FENCE_ACTION picks the mode, with ArduCopter's fallbacks for the modes
+    the stub lacks (SmartRTL falls back to RTL, Brake to LAND), and more than 100 m
+    outside it lands. PX4 (navigator geofence, commander geofenceCheck.cpp and the
+    failsafe framework): checked while GF_ACTION is not 0; a breach sends the critical
+    texts "Geofence: approaching or outside geofence" and "Failsafe activated", and no
+    FENCE_STATUS; flight termination (GF_ACTION 4) is not simulated, so it is refused.
+    """
+
+    params: dict[str, tuple[int, frozenset[int]]]  # name -> (default, accepted values)
+    action_param: str
+    actions: dict[int, str]  # action value -> canonical mode; absent: report only
+    breached_texts: tuple[str, ...]
+    severity: int
+    cleared_text: str | None = None
+    enable_param: str | None = None
+    type_param: str | None = None
+    type_bit: int = 0
+    sends_status: bool = False  # FENCE_STATUS on a breach and in its stream
+    validates_whole: bool = False  # ArduPilot judges the whole fence once it is in
+    give_up_m: float | None = None  # this far outside, land whatever the action
+    bytewise: bool = False  # integer PARAM_VALUEs carry the int32's bytes (PX4)
+
+
+ARDUPILOT_FENCE = FenceRules(
+    params={
+        "FENCE_ENABLE": (0, frozenset({0, 1})),
+        "FENCE_TYPE": (7, frozenset(range(16))),  # Copter's default: alt max, circle, polygon
+        "FENCE_ACTION": (1, frozenset(range(6))),
+    },
+    action_param="FENCE_ACTION",
+    # 1 RTL or Land, 2 Always Land, 3 SmartRTL or RTL or Land, 4 Brake or Land,
+    # 5 SmartRTL or Land
+    actions={1: RTL, 2: LAND, 3: RTL, 4: LAND, 5: LAND},
+    breached_texts=("Polygon fence breached",),
+    severity=mavlink.MAV_SEVERITY_NOTICE,
+    cleared_text="Fence breach cleared",
+    enable_param="FENCE_ENABLE",
+    type_param="FENCE_TYPE",
+    type_bit=4,
+    sends_status=True,
+    validates_whole=True,
+    give_up_m=100.0,  # AC_FENCE_GIVE_UP_DISTANCE
+)
+
+PX4_FENCE = FenceRules(
+    params={"GF_ACTION": (2, frozenset({0, 1, 2, 3, 5}))},  # 2 (Hold) is PX4's default
+    action_param="GF_ACTION",
+    actions={2: LOITER, 3: RTL, 5: LAND},  # 1 Warning: report only
+    breached_texts=("Geofence: approaching or outside geofence", "Failsafe activated"),
+    severity=mavlink.MAV_SEVERITY_CRITICAL,
+    bytewise=True,
+)
 
 
 @dataclass(frozen=True)
@@ -76,6 +139,7 @@ class Personality:
     current_flag: bool = False
     set_current_command: bool = True  # PX4 1.16 answers DO_SET_MISSION_CURRENT UNSUPPORTED
     reached_repeats: int = 0  # PX4 repeats the last MISSION_ITEM_REACHED at 1 Hz, 10 times
+    fence: FenceRules = ARDUPILOT_FENCE
 
     def custom_mode(self, mode: str) -> int:
         for number, name in self.modes.items():
@@ -121,6 +185,7 @@ ARDUPILOT = Personality(
     streams_unasked=False,
     data_streams=ARDUPILOT_DATA_STREAMS,
     reboot_when_armed=20190226,
+    fence=ARDUPILOT_FENCE,
 )
 
 PX4 = Personality(
@@ -152,6 +217,7 @@ PX4 = Personality(
     current_flag=True,
     set_current_command=False,
     reached_repeats=10,
+    fence=PX4_FENCE,
 )
 
 PERSONALITIES = {p.name: p for p in (ARDUPILOT, PX4)}

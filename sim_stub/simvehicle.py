@@ -6,7 +6,9 @@ the parameter protocol over the personality's few parameters, the field sensor
 reading at each reached item), the boot sequence (fix, home, pre-arm checks, see
 `prearm`), and the reporting of the model's events (reading, then MISSION_ITEM_REACHED,
 then MISSION_CURRENT). Which telemetry goes out unasked is `streams`' business, the
-mission protocol `mission_server`'s. What differs between autopilots follows what was
+mission protocol `mission_server`'s, the fence's shapes and parameters `geofence`'s;
+here the fence is checked on the true position and a breach reported and acted on as
+the personality says (`FenceRules`). What differs between autopilots follows what was
 measured on SITL (docs/sitl-behaviours.md): HOME_POSITION once when home is set (and on
 arming, ArduPilot) and on request; arming refused with the autopilot's own result and
 texts while the checks fail; disarmed again AUTO_DISARM_S after arming without a
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import math
 import random
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -26,6 +29,7 @@ import numpy as np
 
 from sim_stub import personality as pm
 from sim_stub import prearm
+from sim_stub.geofence import Geofence
 from sim_stub.mavlink_endpoint import AUTOPILOT_COMPONENT, Endpoint, mavlink
 from sim_stub.mission_server import MAX_SPEED_M_S, ItemChecker, MissionServer
 from sim_stub.streams import Stream, Streams
@@ -38,6 +42,7 @@ CAPABILITIES = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
 )
 SENSORS = (
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
@@ -49,6 +54,7 @@ SENSORS = (
 )
 FORCE_ARM = 21196  # param2 magic of COMPONENT_ARM_DISARM, as both autopilots use
 AUTO_DISARM_S = 10.0  # both autopilots disarm when armed this long without taking off
+FENCE_CHECK_S = 0.04  # ArduCopter checks its fence at 25 Hz (fence_checks_async)
 CRITICAL = mavlink.MAV_SEVERITY_CRITICAL
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 FAILED = mavlink.MAV_RESULT_FAILED
@@ -108,9 +114,11 @@ class SimVehicle:
         self.epoch_us = epoch_us if epoch_us is not None else int(time.time() * 1e6)
         self.boot_t = 0.0  # simulated time of the last (re)boot: time_boot_ms counts from it
         self.checker = ItemChecker(geo, cfg.fence_margin_m, cfg.max_alt_m)
+        self.fence = Geofence(self.p, geo)
+        self.next_fence_check = 0.0
         self.missions = MissionServer(
             self.mav, vehicle, self.checker, self._home_item, self._mission_changed,
-            self.text, on_reject=self._count_mission_reject,
+            self.text, on_reject=self._count_mission_reject, fence=self.fence,
         )
         lat, lon, _ = geo.to_geodetic(*geo.from_enu(*vehicle.home), 0.0)
         self.home_lat, self.home_lon = float(lat), float(lon)
@@ -139,6 +147,8 @@ class SimVehicle:
             M.MAVLINK_MSG_ID_HOME_POSITION: self.send_home,
             M.MAVLINK_MSG_ID_SYSTEM_TIME: self.send_system_time,
         }
+        if self.p.fence.sends_status:
+            senders[M.MAVLINK_MSG_ID_FENCE_STATUS] = self.stream_fence_status
         unasked = {  # PX4's rates, in simulated seconds (its onboard link is faster)
             M.MAVLINK_MSG_ID_HEARTBEAT: 1.0, M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
             M.MAVLINK_MSG_ID_GPS_RAW_INT: 0.5, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: pos_dt,
@@ -323,6 +333,20 @@ class SimVehicle:
             int(self.v.t * 1e6),
         )
 
+    def send_fence_status(self) -> None:
+        """FENCE_STATUS as ArduPilot fills it: breached now, the count of breaches, the
+        type (BOUNDARY for its polygon fences) and the boot time of the last one."""
+        f = self.fence
+        self.mav.fence_status_send(
+            int(f.breached), f.breach_count,
+            mavlink.FENCE_BREACH_BOUNDARY if f.breached else mavlink.FENCE_BREACH_NONE,
+            f.breach_time_ms, mavlink.FENCE_MITIGATE_NONE,
+        )
+
+    def stream_fence_status(self) -> None:
+        if self.fence.enabled:  # GCS_Fence.cpp sends nothing while the fence is disabled
+            self.send_fence_status()
+
     def send_system_time(self) -> None:
         self.mav.system_time_send(self.epoch_us + int(self.v.t * 1e6), self.time_boot_ms())
 
@@ -381,10 +405,51 @@ class SimVehicle:
             elif ev.kind == "landed" and self.truth:
                 x, y = self.domain_xy()
                 self.truth.event(self.sysid, self.v.t, "landed", x, y)
+        if self.v.t + 1e-9 >= self.next_fence_check:
+            self.next_fence_check = self.v.t + FENCE_CHECK_S
+            self._check_fence()
         if self.truth and self.v.t + 1e-9 >= self._next_truth:
             self._next_truth = self.v.t + self.truth.interval
             x, y = self.domain_xy()
             self.truth.position(self.sysid, self.v.t, x, y, self.v.pos[2])
+
+    def _check_fence(self) -> None:
+        """The fence against the true position, while armed in the air. A new breach is
+        reported (and counted) once, then acted on; leaving the breach is reported too
+        by ArduPilot (see `personality.FenceRules`)."""
+        f, v = self.fence, self.v
+        if not (f.active and v.armed and v.landed_state != ON_GROUND):
+            return
+        breach = f.breach(v.pos[0], v.pos[1])
+        if breach is None:
+            if f.breached:
+                f.breached = False
+                if f.rules.cleared_text:
+                    self.text(f.rules.cleared_text, f.rules.severity)
+                self._truth_event("fence_cleared")
+            return
+        if f.breached:
+            return
+        f.breached = True
+        f.breach_count = min(f.breach_count + 1, 65535)
+        f.breach_time_ms = self.time_boot_ms()
+        if f.rules.sends_status:
+            self.send_fence_status()
+        for t in f.rules.breached_texts:
+            self.text(t, f.rules.severity)
+        mode = f.action()
+        if mode is not None and f.rules.give_up_m is not None and (
+            breach.distance_m > f.rules.give_up_m
+        ):
+            mode = pm.LAND  # ArduCopter: too far outside to come back
+        self._truth_event("fence_breach", shape=breach.shape, action=mode or "report")
+        if mode is not None and self._set_mode(mode) != ACCEPTED and mode != pm.LAND:
+            self._set_mode(pm.LAND)  # ArduCopter: "RTL, if that fails, LAND"
+
+    def _truth_event(self, kind: str, **extra) -> None:
+        if self.truth:
+            x, y = self.domain_xy()
+            self.truth.event(self.sysid, self.v.t, kind, x, y, **extra)
 
     def _boot_events(self) -> None:
         """Home announced once it is set; ArduPilot's PreArm texts every 30 s of boot
@@ -634,17 +699,42 @@ class SimVehicle:
 
     # ---- parameters ---------------------------------------------------------------
 
+    def _param_names(self) -> list[str]:
+        return [*self.p.params, *self.p.fence.params]
+
     def _param_value(self, name: str) -> None:
-        names = list(self.p.params)
-        attr, factor = self.p.params[name]
-        self.mav.param_value_send(
-            name.encode(), getattr(self.v.params, attr) / factor,
-            mavlink.MAV_PARAM_TYPE_REAL32, len(names), names.index(name),
-        )
+        names = self._param_names()
+        if name in self.p.fence.params:
+            # Integers: ArduPilot sends the value as a float (its FENCE_ parameters are
+            # INT8), PX4 the int32's bytes in the float field.
+            n = self.fence.params[name]
+            if self.p.fence.bytewise:
+                value = struct.unpack("<f", struct.pack("<i", n))[0]
+                ptype = mavlink.MAV_PARAM_TYPE_INT32
+            else:
+                value, ptype = float(n), mavlink.MAV_PARAM_TYPE_INT8
+        else:
+            attr, factor = self.p.params[name]
+            value = getattr(self.v.params, attr) / factor
+            ptype = mavlink.MAV_PARAM_TYPE_REAL32
+        self.mav.param_value_send(name.encode(), value, ptype, len(names), names.index(name))
+
+    def _set_fence_param(self, m) -> None:
+        """PX4 ignores a PARAM_SET whose type is not the parameter's (no echo at all);
+        ArduPilot converts whatever comes. A value the stub does not take is not set."""
+        if self.p.fence.bytewise:
+            if m.param_type != mavlink.MAV_PARAM_TYPE_INT32:
+                return
+            value = float(struct.unpack("<i", struct.pack("<f", m.param_value))[0])
+        else:
+            value = m.param_value
+        if not self.fence.set_param(m.param_id, value):
+            self.ep.counters.rejected_commands += 1
+        self._param_value(m.param_id)
 
     def _param(self, m) -> None:
         kind = m.get_type()
-        names = list(self.p.params)
+        names = self._param_names()
         if kind == "PARAM_REQUEST_LIST":
             for name in names:
                 self._param_value(name)
@@ -652,8 +742,10 @@ class SimVehicle:
             name = m.param_id if m.param_index < 0 else (
                 names[m.param_index] if m.param_index < len(names) else ""
             )
-            if name in self.p.params:
+            if name in names:
                 self._param_value(name)
+        elif kind == "PARAM_SET" and m.param_id in self.p.fence.params:
+            self._set_fence_param(m)
         elif kind == "PARAM_SET" and m.param_id in self.p.params:
             attr, factor = self.p.params[m.param_id]
             lo, hi = PARAM_RANGES[attr]

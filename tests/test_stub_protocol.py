@@ -63,12 +63,13 @@ def test_error_ack_keeps_old_mission_and_geofence(px4):
     for result, bad in cases.items():
         assert upload(c, [good[0], bad, good[2]]) == result
         assert ids(c, 3) == [22, 16, 19]  # the previous mission is untouched
-    # Too many items, and the fence / rally mission types, are refused outright.
+    # Too many items, and the rally mission type, are refused outright (fences are
+    # served: tests/test_fence.py).
     c.mav.mission_count_send(1, 1, 10_000, 0)
     assert expect(c, "MISSION_ACK").type == M.MAV_MISSION_NO_SPACE
-    c.mav.mission_count_send(1, 1, 3, M.MAV_MISSION_TYPE_FENCE)
+    c.mav.mission_count_send(1, 1, 3, M.MAV_MISSION_TYPE_RALLY)
     ack = expect(c, "MISSION_ACK")
-    assert (ack.type, ack.mission_type) == (M.MAV_MISSION_UNSUPPORTED, M.MAV_MISSION_TYPE_FENCE)
+    assert (ack.type, ack.mission_type) == (M.MAV_MISSION_UNSUPPORTED, M.MAV_MISSION_TYPE_RALLY)
     # count = 0 clears.
     c.mav.mission_clear_all_send(1, 1, 0)
     assert expect(c, "MISSION_ACK").type == M.MAV_MISSION_ACCEPTED
