@@ -1,0 +1,73 @@
+"""Put a geofence on one real SITL autopilot through vehicle_io, inside the private
+network namespace the test made (`unshare -n`): start SITL with `planner.flight.sitl`
+(the code `gpht run --sitl` uses), connect, upload the fence, download it back, enable
+it, and read the parameters back. Prints one JSON line with what came back; everything
+it started is stopped by pid.
+
+    python tests/sitl/fence_runner.py ardupilot|px4 OUT SPEEDUP
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from planner.flight import sitl
+from planner.flight.processes import ProcessGroup
+from vehicle_io.client import Vehicle
+from vehicle_io.fence import Fence
+
+HOME = (-35.363262, 149.165237, 584.0)  # ArduPilot SITL's default home (CMAC)
+
+
+def survey_fence() -> Fence:
+    """The field around home with a no-fly square and a no-fly circle in it."""
+    lat, lon, _ = HOME
+    d = 0.0015  # about 165 m north-south, 135 m east-west
+    area = ((lat - d, lon - d), (lat - d, lon + d), (lat + d, lon + d), (lat + d, lon - d))
+    no_fly = ((lat + 4e-4, lon + 4e-4), (lat + 4e-4, lon + 8e-4), (lat + 8e-4, lon + 8e-4),
+              (lat + 8e-4, lon + 4e-4))  # fmt: skip
+    return Fence(inclusions=(area,), exclusions=(no_fly,),
+                 circles=((lat - 6e-4, lon - 6e-4, 25.0),))  # fmt: skip
+
+
+def main(kind: str, out: str, speedup: float) -> int:
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    if kind == "ardupilot":
+        found = sitl.found_arducopter()
+        assert found is not None
+        fleet: sitl.Sitl = sitl.ArduPilotSitl(found[0], found[1], speedup)
+    else:
+        build = sitl.found_px4()
+        assert build is not None
+        fleet = sitl.Px4Sitl(build, speedup)
+    group = ProcessGroup()
+    try:
+        inst = sitl.start(fleet, [1], [HOME], folder, group)[0]
+        v = Vehicle.connect(inst.connect, target_system=inst.system_id, timeout=60)
+        try:
+            fence = survey_fence()
+            sent = v.upload_fence(fence)
+            back = v.download_fence()
+            v.enable_fence("rtl")
+            ap = v.autopilot
+            names = [n for n in (ap.fence_enable_param, ap.fence_type_param,
+                                 ap.fence_action_param) if n]  # fmt: skip
+            params = {n: v.get_param(n) for n in names}
+        finally:
+            v.close()
+        print(json.dumps({"sent": sent, "fence": fence_json(fence), "back": fence_json(back),
+                          "params": params}), flush=True)  # fmt: skip
+        return 0
+    finally:
+        group.stop_all()
+
+
+def fence_json(f: Fence) -> dict:
+    return {"inclusions": f.inclusions, "exclusions": f.exclusions, "circles": f.circles}
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1], sys.argv[2], float(sys.argv[3])))
