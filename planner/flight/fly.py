@@ -36,7 +36,8 @@ import numpy as np
 from planner.core import nofly
 from planner.core.agent import AgentConfig, AgentState, mission, new_agent, snapshot, step
 from planner.core.sharing import Measurement, PeerMessage
-from planner.errors import GphtError
+from planner.errors import GphtError, InputError
+from planner.flight.fences import FENCE_ACTION, fence_of
 from planner.flight.peers import PeerLink
 from planner.flight.readings import Tagged, Tagger, plausible
 from planner.flight.restore import rebuild
@@ -468,8 +469,8 @@ class Planner:
         if result.reordered:
             self.event("reorder", f"visiting order of {len(st.plan)} points shortened")
         if result.route:
-            self.event("route", f"leg to the next point routed round the unsafe set by "
-                                f"{result.route} via-points")
+            self.event("route", f"leg to the next point routed round the unsafe set or no-fly "
+                                f"zones by {result.route} via-point(s)")
         if self.peer_link is not None:
             self.peer_link.send(result.outbox)
         if result.plan_changed:
@@ -506,6 +507,7 @@ class Planner:
             self.store.set_meta(sensor="virtual" if self.virtual_field else "vehicle")
             self.store.set_meta(status="flying", autopilot=self.vehicle.autopilot.name)
             if not self.done:
+                self.upload_fence()
                 self.fly()
             self.finish()
             self.store.set_meta(status="done")
@@ -677,7 +679,10 @@ class Planner:
             seq = max(seq, self.last_reached[0] + 1)  # reached events are more current
         ahead = [] if complete else last.points[max(0, seq - first):]
         left = sum(self.slot_of(p) is not None for p in ahead)
-        if 0 < left <= WINDOW_REFILL and left < len(self.state.plan):
+        # Only via-points ahead (a routed leg filled the window): the point they lead to
+        # is in the next window, which is due now.
+        vias_only = left == 0 and len(ahead) > 0
+        if (0 < left <= WINDOW_REFILL or vias_only) and left < len(self.state.plan):
             # Points it passed unreported come first in the plan: measure them from the
             # reading history where it can, so the next window does not send it back;
             # and give their reached events, which may still be on the way, a moment.
@@ -713,12 +718,15 @@ class Planner:
             self.event("gap", f"vehicle at item {t.mission_seq}"
                               f"{' (complete)' if complete else ''} with "
                               f"{len(self.state.plan)} points unmeasured; flying back")
-            at_end = t.mission_seq >= waypoint_seq(v.autopilot, last.count - 1)
+            at_end = complete or t.mission_seq >= waypoint_seq(v.autopilot, last.count - 1)
             self.upload("catch up")
-            if at_end and t.mode == v.autopilot.mode_name("hold"):
-                # PX4 holds (AUTO.LOITER) at the end of its mission: fly the new one.
-                self.retry(v.start_mission, done=lambda: t.mode_role == "mission",
-                           unseen=True)
+            if at_end:
+                # A finished mission stays finished (ArduPilot loiters in AUTO, PX4 holds
+                # in AUTO.LOITER): fly the new one from its first point.
+                self.retry(lambda: v.set_current(first), done=lambda: False)
+                if t.mode == v.autopilot.mode_name("hold"):
+                    self.retry(v.start_mission, done=lambda: t.mode_role == "mission",
+                               unseen=True)
 
     def measure_passed(self, points: np.ndarray, since: float) -> None:
         """Measure the given planned points, still in the plan, that have a reading near
@@ -729,6 +737,24 @@ class Planner:
                 self.event("gap", "measured a point passed unreported from the reading "
                                   "history")
                 self.measure(p, tag, since)
+
+    def upload_fence(self) -> None:
+        """A survey area goes to the vehicle as its geofence, enabled, before take-off,
+        so that the autopilot keeps to the same limits if this planner fails. A fence
+        the vehicle refuses stops the planner here, on the ground."""
+        area = self.scenario.area
+        if area is None:
+            return
+        v = self.vehicle
+        assert v is not None
+        fence = fence_of(area, GeoFrame.from_scenario(self.scenario))
+        try:
+            n = v.upload_fence(fence)
+            v.enable_fence(FENCE_ACTION)
+        except (MissionRejectedError, CommandError) as exc:
+            raise InputError(f"the vehicle refused the survey area's fence: {exc}") from None
+        self.event("fence", f"{n} fence item(s) uploaded and enabled (breach: "
+                            f"{FENCE_ACTION})")
 
     def route_home(self) -> None:
         """In a survey area, fly round the no-fly zones to where the straight way home

@@ -642,8 +642,8 @@ class AgentLogger(_Logger):
         if getattr(result, "reordered", False):
             self._event("reorder", f"visiting order of {len(state.plan)} points shortened")
         if getattr(result, "route", 0):
-            self._event("route", f"leg to the next point routed round the unsafe set by "
-                                 f"{result.route} via-points")
+            self._event("route", f"leg to the next point routed round the unsafe set or no-fly "
+                                 f"zones by {result.route} via-point(s)")
 
     def _prior_change(self, state: AgentState) -> np.ndarray | None:
         """The GP's prior-mean grid if it changed since the last step (`average` mode)."""

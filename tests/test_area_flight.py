@@ -1,0 +1,112 @@
+"""A survey area flown on the real stub over MAVLink: the fence goes up before take-off,
+the flown path (the stub's own truth log) never enters a no-fly zone nor leaves the
+area, the GIS outputs land on the site, and a fence the vehicle refuses keeps it on the
+ground."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rasterio
+import shapely
+
+from planner.flight.fences import fence_of
+from planner.scenario import load
+from sim_stub.testing import StubProcess
+from sim_stub.truth_log import read_events, read_track
+from vehicle_io.fence import fence_items
+from vehicle_io.geodesy import GeoFrame
+
+pytestmark = pytest.mark.flight
+
+REPO = Path(__file__).resolve().parents[1]
+GPHT = [sys.executable, "-m", "planner.cli"]
+
+
+def _site(tmp: Path, extra: str = "", method: str = "gpht") -> Path:
+    """missions/site.toml, shorter (2 agents, 14 points each), its files found from tmp."""
+    text = (REPO / "missions" / "site.toml").read_text()
+    text = text.replace('file = "site.geojson"', f'file = "{REPO / "missions" / "site.geojson"}"')
+    text = text.replace("agents = 3", "agents = 2").replace("n_trn = 40", "n_trn = 14")
+    text = text.replace('method = "gpht"', f'method = "{method}"')
+    p = tmp / "site.toml"
+    p.write_text(text + extra)
+    return p
+
+
+def _airborne(track) -> np.ndarray:
+    return np.array([(x, y) for _t, x, y, alt in track if alt > 1.0])
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("method", ["gp", "safe"])
+def test_a_site_is_flown_without_entering_a_no_fly_zone(tmp_path, method):
+    config = _site(tmp_path, method=method)
+    s = load(config)
+    out = tmp_path / "run"
+    r = subprocess.run([*GPHT, "run", "--config", config, "--out", out, "--rerun", "off"],
+                       capture_output=True, text=True, timeout=280)
+    assert r.returncode == 0, r.stdout + r.stderr
+    area = s.area
+    outline = shapely.union_all([area.allowed, area.nofly.intersection(
+        shapely.box(0, 0, *s.grid.hi))])  # the area itself, no-fly zones and all
+    fence = fence_of(area, GeoFrame.from_scenario(s))
+    for agent in (1, 2):
+        path = _airborne(read_track(out / "truth.jsonl", agent))
+        assert len(path) > 100
+        line = shapely.LineString(path)
+        assert not line.intersects(area.nofly), f"agent {agent} flew over a no-fly zone"
+        assert outline.buffer(0.5).contains(line), f"agent {agent} left the area"
+        assert read_events(out / "truth.jsonl", agent, "fence_breach") == []
+        events = dict(sqlite3.connect(out / f"agent-{agent}.sqlite")
+                      .execute("SELECT kind, text FROM events WHERE kind = 'fence'"))
+        assert events["fence"].startswith(f"{len(fence_items(fence))} fence item(s)")
+    # The GIS outputs are on the site: the estimate is masked off it, the flights start
+    # where the stub's vehicles did.
+    frame = GeoFrame.from_scenario(s)
+    with rasterio.open(out / "estimate.tif") as tif:
+        est = tif.read(1)[::-1].ravel()  # rows north to south -> test-grid order
+    inside = ~area.forbidden_mask(s.grid).ravel()
+    assert np.isnan(est[~inside]).all() and np.isfinite(est[inside]).all()
+    flights = json.loads((out / "flights.geojson").read_text())
+    paths = {f["properties"]["agent"]: f["geometry"]["coordinates"]
+             for f in flights["features"] if f["properties"]["kind"] == "path"}
+    for agent in (1, 2):
+        x, y = read_track(out / "truth.jsonl", agent)[0][1:3]
+        lat, lon, _ = frame.to_geodetic(x, y)
+        assert paths[agent][0] == pytest.approx([float(lon), float(lat)], abs=1e-6)
+
+
+@pytest.mark.timeout(120)
+def test_a_fence_the_vehicle_refuses_keeps_it_on_the_ground(tmp_path):
+    # A no-fly zone of 300 vertices: more fence items than the stub (like an
+    # ArduCopter's fence storage) holds.
+    t = np.linspace(0.0, 2.0 * np.pi, 300, endpoint=False)
+    ring = [[-35.3625 + 0.0001 * np.sin(a), 149.1650 + 0.0001 * np.cos(a)] for a in t]
+    config = _site(tmp_path, extra="")
+    text = config.read_text().replace(
+        "\n[[area.nofly]]", f"\n[[area.nofly]]\npolygon = {json.dumps(ring)}\n\n[[area.nofly]]", 1)
+    config.write_text(text)
+    truth = tmp_path / "truth.jsonl"
+    stub = StubProcess("--config", str(config), "--speedup", "20", "--truth-log", str(truth),
+                       vehicles=1)
+    try:
+        r = subprocess.run([*GPHT, "plan", "--config", str(config), "--agent", "1", "--connect",
+                            f"udpout:127.0.0.1:{stub.port}", "--out", str(tmp_path / "o"),
+                            "--rerun", "off"], capture_output=True, text=True, timeout=100)
+    finally:
+        stub.stop()
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1, r.stderr
+    assert "refused the survey area's fence" in lines[0] and "MAV_MISSION" in lines[0]
+    db = sqlite3.connect(tmp_path / "o" / "agent-1.sqlite")
+    kinds = {k for (k,) in db.execute("SELECT kind FROM events")}
+    assert "takeoff" not in kinds and "error" in kinds
+    assert db.execute("SELECT COUNT(*) FROM uploads").fetchone() == (0,)
+    assert all(alt <= 0.0 for _t, _x, _y, alt in read_track(truth, 1))  # never left the ground
