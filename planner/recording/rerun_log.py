@@ -262,17 +262,26 @@ class _Logger:
         docstring); its classes are logged again only when the range changes."""
         import rerun as rr
 
-        scale = (float(value_range[0]), float(value_range[1]), levels)
-        if self._scales.get(path) != scale:
-            self._scales[path] = scale
-            self._log(path, rr.AnnotationContext(level_classes(name, scale[:2], colormap,
-                                                               levels)),
-                      rr.DynamicArchetype("GphtScale", components={
-                          "range": np.array(scale[:2], np.float64),
-                          "levels": np.array([levels], np.int64)}),
-                      static=static or fixed_range)
-        self._log(path, rr.SegmentationImage(level_ids(image, scale[:2], levels),
+        self._log_classes(path, value_range, name, colormap, levels, static or fixed_range)
+        self._log(path, rr.SegmentationImage(level_ids(image, value_range, levels),
                                              opacity=1.0), static=static)
+
+    def _log_classes(self, path: str, value_range: tuple[float, float], name: str,
+                     colormap: str, levels: int, static: bool) -> None:
+        """A field image's colour classes and scale, unless `path` has them already.
+        Building them takes tens of ms: a planner logs those of a fixed range before
+        it flies (`AgentLogger._log_config`), not at a step on its decision path."""
+        import rerun as rr
+
+        scale = (float(value_range[0]), float(value_range[1]), levels)
+        if self._scales.get(path) == scale:
+            return
+        self._scales[path] = scale
+        self._log(path, rr.AnnotationContext(level_classes(name, scale[:2], colormap, levels)),
+                  rr.DynamicArchetype("GphtScale", components={
+                      "range": np.array(scale[:2], np.float64),
+                      "levels": np.array([levels], np.int64)}),
+                  static=static)
 
     def _time(self, step: int, sim_time: float) -> None:
         self._rec.set_time("step", sequence=int(step))
@@ -437,6 +446,7 @@ class AgentLogger(_Logger):
                          owns, file)
         self.config = config
         self._value_range = value_range
+        self._drift: tuple[float, float] | None = None  # see `_drifting_range`
         self._n_known = 0
         self._prior_version = 0  # the prior last logged: state.prior_version ...
         self._prior_obj: Any = None  # ... or, for agents without it, the GP's prior object
@@ -477,6 +487,21 @@ class AgentLogger(_Logger):
         rec = _open_stream(path, run_id, agents or [config.agent], kind, connect, strict)
         return cls(rec, config, strict, value_range, file=path)
 
+    def _drifting_range(self, values: np.ndarray) -> tuple[float, float]:
+        """The colour range of an estimate whose bounds were not given: its range widened
+        by a quarter each side, kept while the values stay inside and fill half of it.
+        A new range means new colour classes (about 0.2 s to build and log): a planner
+        logs them a few times a run, not at every step, where they would delay its
+        next decision."""
+        lo, hi = float(np.min(values)), float(np.max(values))
+        cur = self._drift
+        if cur is not None and cur[0] <= lo and hi <= cur[1] and \
+                hi - lo >= 0.5 * (cur[1] - cur[0]) / 1.5:
+            return cur
+        pad = 0.25 * max(hi - lo, 1e-9)
+        self._drift = (lo - pad, hi + pad)
+        return self._drift
+
     def _px(self, points: np.ndarray) -> np.ndarray:
         return to_pixels(points, self.config.grid_shape, self.config.extent)
 
@@ -503,6 +528,11 @@ class AgentLogger(_Logger):
         half = 0.5 * (SIGMA_STRIDE - 1)
         self._log(f"{self._root}/sigma", rr.Transform3D(
             translation=[-half, -half, 0.0], scale=float(SIGMA_STRIDE)), static=True)
+        self._log_classes(f"{self._root}/sigma", (0.0, c.alpha), "sigma", SIGMA_COLORMAP,
+                          SIGMA_LEVELS, static=True)
+        if self._value_range is not None:
+            self._log_classes(f"{self._root}/estimate", self._value_range, "field",
+                              FIELD_COLORMAP, FIELD_LEVELS, static=True)
 
     def log_start(self, state: AgentState) -> None:
         """The initial plan and home, static; call once, before the first step."""
@@ -577,7 +607,7 @@ class AgentLogger(_Logger):
         import rerun as rr
 
         c, root, gp = self.config, self._root, state.gp
-        lo, hi = self._value_range or (float(np.min(gp.mean)), float(np.max(gp.mean)) + 1e-12)
+        lo, hi = self._value_range or self._drifting_range(gp.mean)
         self._log_field(f"{root}/estimate", to_image(gp.mean, c.grid_shape), (lo, hi),
                         "field", FIELD_COLORMAP, FIELD_LEVELS,
                         fixed_range=self._value_range is not None)
@@ -625,7 +655,7 @@ class AgentLogger(_Logger):
         own = [m for m in state.known.values() if m.origin == c.agent]
         xy = np.array([[m.x, m.y] for m in own], dtype=float).reshape(-1, 2)
         values = np.array([m.value for m in own], dtype=float)
-        lo, hi = self._value_range or (float(np.min(values)), float(np.max(values)) + 1e-12)
+        lo, hi = self._value_range or self._drifting_range(state.gp.mean)
         self._log(f"{root}/measurements", rr.Points2D(
             self._px(xy), radii=1.3, colors=value_colors(values, (lo, hi))))
 
