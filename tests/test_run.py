@@ -55,7 +55,9 @@ def test_run_agrees_with_the_offline_sim(parity_config, tmp_path, personality, m
     parity_config.write_text(parity_config.read_text().replace(
         'name = "parity"', f'name = "parity"\nmethod = "{method}"'))
     out = tmp_path / "run"
-    r = gpht("run", "--config", parity_config, "--speedup", 100, "--out", out,
+    # At speedup 100 a vehicle flies a metre per wall millisecond, so a decision a few
+    # ms late already passes points unreported; 50 runs as fast here and agrees 5/5.
+    r = gpht("run", "--config", parity_config, "--speedup", 50, "--out", out,
              "--personality", personality)
     assert r.returncode == 0, r.stdout + r.stderr
     summary = json.loads((out / "summary.json").read_text())
