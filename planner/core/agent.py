@@ -74,6 +74,10 @@ class AgentConfig:
         grid = s.grid
         area = getattr(s, "area", None)
         outside = None if area is None else area.forbidden_mask(grid)
+        # Planning keeps off every cell a zone touches, however small the zone: the
+        # nodes within half a cell's diagonal of one (planner.core.nofly adds a margin).
+        touched = None if area is None else area.forbidden_mask(
+            grid, margin_m=0.5 * float(np.hypot(*grid.spacing)))
         return cls(
             agent=agent, method=method or s.scenario["method"], seed=s.scenario["seed"],
             test_points=grid.points(), grid_shape=grid.shape, extent=grid.extent,
@@ -84,7 +88,7 @@ class AgentConfig:
             kappa=s.hotspots["kappa"], learn=s.gp["learn"], refit_every=s.gp["refit_every"],
             restarts=s.gp["restarts"], alpha_bounds=s.gp["alpha_bounds"],
             beta_bounds=s.gp["beta_bounds"], noise_bounds=s.gp["noise_bounds"],
-            forbidden=None if outside is None else nofly.forbidden_cells(outside),
+            forbidden=None if touched is None else nofly.forbidden_cells(touched),
             scored=None if outside is None else ~outside.ravel(),
         )
 

@@ -86,10 +86,12 @@ class Area:
         shapely.prepare(self.allowed)  # once; a pickled copy arrives unprepared
         return np.asarray(shapely.contains_xy(self.allowed, p[:, 0], p[:, 1]), dtype=bool)
 
-    def forbidden_mask(self, grid: Grid) -> np.ndarray:
-        """True at each test-grid node outside the area or inside a no-fly zone; shape
-        grid.shape, row-major with y as rows (the order of `Grid.points`)."""
-        return ~self.contains(grid.points()).reshape(grid.shape)
+    def forbidden_mask(self, grid: Grid, margin_m: float = 0.0) -> np.ndarray:
+        """True at each test-grid node outside the area or inside a no-fly zone (or
+        within `margin_m` of one); shape grid.shape, row-major with y as rows (the order
+        of `Grid.points`)."""
+        region = self.allowed if margin_m <= 0 else self.allowed.buffer(-margin_m)
+        return ~shapely.contains_xy(region, *grid.points().T).reshape(grid.shape)
 
     def why_outside(self, x: float, y: float) -> str:
         """What keeps a domain point out of the allowed region, for an error message."""

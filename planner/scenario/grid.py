@@ -52,6 +52,12 @@ class Grid:
         """The domain's upper-right corner."""
         return np.array([self.x_range[1], self.y_range[1]])
 
+    @property
+    def spacing(self) -> tuple[float, float]:
+        """The distance between neighbouring nodes along x and along y."""
+        return ((self.x_range[1] - self.x_range[0]) / (self.nx - 1),
+                (self.y_range[1] - self.y_range[0]) / (self.ny - 1))
+
     def points(self) -> np.ndarray:
         """X_test, shape (ny * nx, 2), row-major with y as rows."""
         gx, gy = np.meshgrid(np.linspace(*self.x_range, self.nx),
