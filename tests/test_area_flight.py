@@ -45,7 +45,7 @@ def _airborne(track) -> np.ndarray:
 
 
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("method", ["gp", "safe"])
+@pytest.mark.parametrize("method", ["gpht", "safe"])
 def test_a_site_is_flown_without_entering_a_no_fly_zone(tmp_path, method):
     config = _site(tmp_path, method=method)
     s = load(config)

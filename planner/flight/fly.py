@@ -51,7 +51,7 @@ from vehicle_io.items import MissionItem, waypoint_seq
 from vehicle_io.link import Link
 from vehicle_io.mav import mavlink
 from vehicle_io.missionfiles import write_plan
-from vehicle_io.telemetry import DEFAULT_RATES_HZ, Reached, Rebooted
+from vehicle_io.telemetry import DEFAULT_RATES_HZ, Reached, Rebooted, StatusText
 
 UPLOAD_ATTEMPTS = 5
 COMMAND_ATTEMPTS = 5
@@ -138,6 +138,7 @@ class Planner:
     ahead_since: float | None = None  # since when the vehicle is past our next point
     refill_since: float | None = None  # since when a refill waits for late events
     rebooted: bool = False
+    last_text: str | None = None  # the vehicle's latest STATUSTEXT: why it left, if it did
     last_reached: tuple[int, float] | None = None  # (seq, receive time) of the newest
     plan_version: int = 0  # the stored plan version the state's plan is
     pending: list[PendingReach] = field(default_factory=list)
@@ -218,6 +219,7 @@ class Planner:
         # The route's via-points (method `safe`) come first; they are flown, not measured:
         # a reached via-point is not in the plan, so `on_reached` passes it by.
         points, _ = mission(self.state)
+        points = np.vstack([self.lead_in(points), points])
         window = self.scenario.vehicle["mission_window"]
         if window:
             # A window of the plan, topped up as the vehicle flies it (`watch_progress`):
@@ -569,6 +571,8 @@ class Planner:
         self.start_flying("initial" if self.state.step == 0 else "resume")
         while not self.done:
             for ev in v.poll(0.02 if self.pending else 0.05):
+                if isinstance(ev, StatusText):
+                    self.last_text = ev.text
                 if isinstance(ev, Reached):
                     self.on_reached(ev)
                 elif isinstance(ev, Rebooted):
@@ -584,6 +588,7 @@ class Planner:
                 self.rebooted = False
                 self.start_flying("after reboot")
             self.watch_progress()
+            self.watch_mode()
             self.log_step()  # after any upload this round led to
         self.log_step()
         self.log_track(force=True)
@@ -738,6 +743,32 @@ class Planner:
                                   "history")
                 self.measure(p, tag, since)
 
+    def watch_mode(self) -> None:
+        """Stop when the autopilot takes the vehicle home or down by itself (a fence
+        breach, a failsafe): the planner no longer flies it, and says why."""
+        v = self.vehicle
+        assert v is not None
+        role = v.telemetry.mode_role
+        if role in ("rtl", "land") and not self.rebooted and not self.link_down:
+            said = f" ({self.last_text})" if self.last_text else ""
+            raise GphtError(f"the vehicle left its mission for {v.telemetry.mode} by "
+                            f"itself{said}; {len(self.state.plan)} points unmeasured")
+
+    def lead_in(self, points: np.ndarray) -> np.ndarray:
+        """In a survey area, the via-points (k, 2) that start a new mission from where
+        the vehicle is rather than from where it last measured: by the time a mission
+        is accepted the vehicle has flown on along its old leg, and a straight line from
+        there to the new first point was never checked. So the mission first goes back
+        to where the vehicle was when it was built (on that old, checked leg), then
+        round the no-fly zones to its first point. Outside a survey area: none."""
+        t = self.vehicle.telemetry if self.vehicle is not None else None
+        if self.config.forbidden is None or t is None or t.position is None \
+                or not len(points) or not t.in_air:
+            return np.zeros((0, 2))
+        here = np.array(self.frame.from_geodetic(t.position.lat, t.position.lon),
+                        dtype=float).ravel()
+        return np.vstack([here, nofly.leg_vias(self.state, here, points[0])])
+
     def upload_fence(self) -> None:
         """A survey area goes to the vehicle as its geofence, enabled, before take-off,
         so that the autopilot keeps to the same limits if this planner fails. A fence
@@ -747,7 +778,7 @@ class Planner:
             return
         v = self.vehicle
         assert v is not None
-        fence = fence_of(area, GeoFrame.from_scenario(self.scenario))
+        fence = fence_of(area, self.frame)
         try:
             n = v.upload_fence(fence)
             v.enable_fence(FENCE_ACTION)
@@ -779,7 +810,7 @@ class Planner:
         speed = self.scenario.vehicle["speed_m_s"]
         length_m = float(np.sum(np.linalg.norm(np.diff(
             np.vstack([self.state.position, vias]), axis=0), axis=1)))
-        length_m *= GeoFrame.from_scenario(self.scenario).metres_per_unit
+        length_m *= self.frame.metres_per_unit
         v.wait_until(lambda t: any(r.seq == last and r.received >= since
                                    for r in t.reached_history),
                      timeout=30.0 + 3.0 * length_m / speed, what="the way home round the "
