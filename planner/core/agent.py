@@ -74,10 +74,13 @@ class AgentConfig:
         grid = s.grid
         area = getattr(s, "area", None)
         outside = None if area is None else area.forbidden_mask(grid)
-        # Planning keeps off every cell a zone touches, however small the zone: the
-        # nodes within half a cell's diagonal of one (planner.core.nofly adds a margin).
+        # Planning keeps off every cell a zone touches, however small the zone (the
+        # nodes within half a cell's diagonal of one), and as far again as a vehicle
+        # overshoots a turn, v^2 / 2a (a survey area's domain is in metres).
+        v = s.vehicle
         touched = None if area is None else area.forbidden_mask(
-            grid, margin_m=0.5 * float(np.hypot(*grid.spacing)))
+            grid, margin_m=0.5 * float(np.hypot(*grid.spacing))
+            + v["speed_m_s"] ** 2 / (2.0 * v["accel_m_s2"]))
         return cls(
             agent=agent, method=method or s.scenario["method"], seed=s.scenario["seed"],
             test_points=grid.points(), grid_shape=grid.shape, extent=grid.extent,
@@ -293,19 +296,25 @@ def step(
                       reordered, route)
 
 
-def mission(state: AgentState) -> tuple[np.ndarray, np.ndarray]:
+def mission(state: AgentState, limit: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """What a driver uploads: the route's via-points then the plan, with the via-points
     that keep each later leg off a survey area's forbidden cells (`nofly.leg_vias`)
     before the point they lead to, and a parallel mask that is True for measurement
-    points (the plan) and False for via-points."""
+    points (the plan) and False for via-points. With `limit`, at least that many items
+    and as few legs routed as that needs (a driver uploading a window of the plan)."""
     parts = [state.route.reshape(-1, 2)]
     flags = [np.zeros(len(parts[0]), dtype=bool)]
     plan = state.plan.reshape(-1, 2)
+    count = len(parts[0])
     for k, p in enumerate(plan):
+        if limit is not None and count >= limit:
+            break
+        count += 1
         if k:
             vias = nofly.leg_vias(state, plan[k - 1], p)
             parts.append(vias)
             flags.append(np.zeros(len(vias), dtype=bool))
+            count += len(vias)
         parts.append(p[None, :])
         flags.append(np.ones(1, dtype=bool))
     return np.vstack(parts), np.concatenate(flags)

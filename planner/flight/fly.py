@@ -218,18 +218,22 @@ class Planner:
         assert v is not None
         # The route's via-points (method `safe`) come first; they are flown, not measured:
         # a reached via-point is not in the plan, so `on_reached` passes it by.
-        points, _ = mission(self.state)
-        points = np.vstack([self.lead_in(points), points])
         window = self.scenario.vehicle["mission_window"]
+        points, measured = mission(self.state, limit=window or None)
+        lead = self.lead_in(points)
+        points = np.vstack([lead, points])
+        measured = np.concatenate([np.zeros(len(lead), dtype=bool), measured])
         if window:
             # A window of the plan, topped up as the vehicle flies it (`watch_progress`):
             # an upload costs a round trip per item, which on a slow or lossy link is
             # what delays a relocation reaching the vehicle.
-            points = points[:window]
+            points, measured = points[:window], measured[:window]
         board = self.uploads[-1] if self.uploads and self.on_board is not None else None
         first = 0
         if board is not None and 0 < keep < board.count and len(points) >= board.count - keep:
             points = np.vstack([board.points[:keep], points[:board.count - keep]])
+            measured = np.concatenate([np.ones(keep, dtype=bool),
+                                       measured[:board.count - keep]])
             first = keep
         items = v.waypoint_mission(self.mission_points(points),
                                    self.scenario.vehicle["acceptance_m"])
@@ -268,8 +272,11 @@ class Planner:
         # back. Such a point is measured from the history instead (`watch_progress`),
         # once its readings are placed.
         t, since = v.telemetry, started_ms - PASSED_LOOKBACK_MS
-        while first < len(points) and self.tagger.passed_near(
-                points[first], t.position_history, since):
+        # In a survey area only measurement points are skipped: a via-point skipped
+        # would be a corner cut, across what it was there to go round.
+        area = self.config.forbidden is not None
+        while first < len(points) and (measured[first] or not area) and \
+                self.tagger.passed_near(points[first], t.position_history, since):
             first += 1
         if first == len(points):
             self.event("set-current", "the vehicle passed every waypoint of the upload "
@@ -756,17 +763,24 @@ class Planner:
 
     def lead_in(self, points: np.ndarray) -> np.ndarray:
         """In a survey area, the via-points (k, 2) that start a new mission from where
-        the vehicle is rather than from where it last measured: by the time a mission
-        is accepted the vehicle has flown on along its old leg, and a straight line from
-        there to the new first point was never checked. So the mission first goes back
-        to where the vehicle was when it was built (on that old, checked leg), then
-        round the no-fly zones to its first point. Outside a survey area: none."""
+        the vehicle is going rather than from where it last measured: by the time a
+        mission is accepted the vehicle has flown on along its old leg, and a straight
+        line from there to the new first point was never checked. So the mission first
+        goes to a point on that old, checked path, then round the no-fly zones to its
+        first point. Outside a survey area: none."""
         t = self.vehicle.telemetry if self.vehicle is not None else None
         if self.config.forbidden is None or t is None or t.position is None \
                 or not len(points) or not t.in_air:
             return np.zeros((0, 2))
         here = np.array(self.frame.from_geodetic(t.position.lat, t.position.lon),
                         dtype=float).ravel()
+        # Better still, the item it is flying to: it gets there along a checked leg, and
+        # if it passes it before the upload lands it comes back along one.
+        board = self.uploads[-1] if self.uploads else None
+        k = None if t.mission_seq is None or self.vehicle is None else \
+            t.mission_seq - waypoint_seq(self.vehicle.autopilot, 0)
+        if board is not None and k is not None and 0 <= k < len(board.points):
+            here = np.asarray(board.points[k], dtype=float)
         return np.vstack([here, nofly.leg_vias(self.state, here, points[0])])
 
     def upload_fence(self) -> None:
