@@ -228,7 +228,8 @@ def test_truncated_file_replays_up_to_its_last_whole_step(tmp_path):
     rmse = _planner_like(tmp_path / "run", STEPS, keep_as_written=src)
     size = src.stat().st_size
     lasts = []
-    for frac in (0.3, 0.5, 0.7, 0.9, 0.999):
+    # (the first part of the file is static: the config, the colour classes, the plan)
+    for frac in (0.45, 0.55, 0.7, 0.9, 0.999):
         cut = _cut(src, tmp_path / f"cut-{frac}.rrd", int(size * frac))
         r = replay.replay(replay.load([cut, tmp_path / "run" / "world.rrd"]))
         last = r.last_whole[1]
