@@ -23,7 +23,10 @@ from sim_stub.truth_log import read_events, read_track
 from vehicle_io.fence import fence_items
 from vehicle_io.geodesy import GeoFrame
 
-pytestmark = pytest.mark.flight
+# Serial: two planners at speedup 50 per test load both cores, which starved the
+# timing-bound stub and MAVSDK tests beside them; and the in-flight race these flights
+# check widens with a loaded planner's upload latency.
+pytestmark = [pytest.mark.flight, pytest.mark.serial]
 
 REPO = Path(__file__).resolve().parents[1]
 GPHT = [sys.executable, "-m", "planner.cli"]
