@@ -489,7 +489,10 @@ def test_ardupilot_partial_writes():
 
 @pytest.mark.timeout(90)
 def test_ardupilot_restarts_the_current_item_when_it_changes():
-    s = stub("ardupilot", speedup=5)
+    # Speedup 2: a leg then lasts 2 s of wall time, so the partial write of the item
+    # being flown lands before the vehicle gets there even on a loaded machine (at 5 it
+    # lasted 0.9 s, and the full suite's load made the test miss the restart).
+    s = stub("ardupilot", speedup=2)
     try:
         c = gcs(s.port)
         ask(c, GPI, M.MAVLINK_MSG_ID_MISSION_CURRENT)
