@@ -56,6 +56,9 @@ def main(kind: str, out: str, speedup: float) -> int:
             names = [n for n in (ap.fence_enable_param, ap.fence_type_param,
                                  ap.fence_action_param) if n]  # fmt: skip
             params = {n: v.get_param(n) for n in names}
+            # PX4 SITL keeps its fence (dataman) in the build's rootfs across runs: one
+            # left there would refuse the next flights' missions.
+            v.clear_fence()
         finally:
             v.close()
         print(json.dumps({"sent": sent, "fence": fence_json(fence), "back": fence_json(back),
