@@ -58,6 +58,20 @@ def found_px4() -> Path | None:
     return build if ok else None
 
 
+def found_fleet(kind: str, speedup: float) -> Sitl:
+    """The SITL found at its default place for `kind` ("ardupilot" or "px4"); raises
+    SitlError when it is not built."""
+    if kind == "ardupilot":
+        found = found_arducopter()
+        if found is None:
+            raise SitlError("no ArduCopter SITL built (docs/sitl.md)")
+        return ArduPilotSitl(found[0], found[1], speedup)
+    build = found_px4()
+    if build is None:
+        raise SitlError("no PX4 SITL built (docs/sitl.md)")
+    return Px4Sitl(build, speedup)
+
+
 def check_executable(path: Path, what: str) -> None:
     if not path.exists():
         raise SitlError(f"{what}: {path} does not exist")

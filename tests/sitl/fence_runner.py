@@ -35,14 +35,7 @@ def survey_fence() -> Fence:
 def main(kind: str, out: str, speedup: float) -> int:
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
-    if kind == "ardupilot":
-        found = sitl.found_arducopter()
-        assert found is not None
-        fleet: sitl.Sitl = sitl.ArduPilotSitl(found[0], found[1], speedup)
-    else:
-        build = sitl.found_px4()
-        assert build is not None
-        fleet = sitl.Px4Sitl(build, speedup)
+    fleet = sitl.found_fleet(kind, speedup)
     group = ProcessGroup()
     try:
         inst = sitl.start(fleet, [1], [HOME], folder, group)[0]

@@ -66,14 +66,7 @@ def main(case: str, kind: str, config: str, out: str, speedup: float) -> int:
     s = load(config)
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
-    if kind == "ardupilot":
-        found = sitl.found_arducopter()
-        assert found is not None
-        fleet: sitl.Sitl = sitl.ArduPilotSitl(found[0], found[1], speedup)
-    else:
-        build = sitl.found_px4()
-        assert build is not None
-        fleet = sitl.Px4Sitl(build, speedup)
+    fleet = sitl.found_fleet(kind, speedup)
     group = ProcessGroup()
     try:
         inst = sitl.start(fleet, [1], sitl_homes(s)[:1], folder, group)[0]
