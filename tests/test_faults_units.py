@@ -13,9 +13,9 @@ from hypothesis import strategies as st
 
 from planner.core.agent import AgentConfig, new_agent, step
 from planner.core.sharing import Measurement, PeerMessage
-from planner.flight.fly import bounded
 from planner.flight.peers import PeerLink
 from planner.flight.readings import plausible
+from planner.flight.uploading import bounded
 from planner.scenario import validate
 from vehicle_io.geodesy import GeoFrame
 

@@ -7,8 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner.flight.fly import SETTLE_MAX_S, SETTLE_S, Planner, PlanOptions, Upload
+from planner.flight.fly import Planner, PlanOptions
+from planner.flight.matching import SETTLE_MAX_S, SETTLE_S
 from planner.flight.readings import SETTLED_MS
+from planner.flight.uploading import Upload
 from planner.scenario import validate
 from vehicle_io.client import Vehicle
 from vehicle_io.link import Link

@@ -1,0 +1,114 @@
+"""Catching what the planner missed: points the vehicle passed unreported.
+
+`Progress` is one job of `planner.flight.fly.Planner` (a mixin: it uses the planner's
+vehicle, uploads, matching and measuring). MISSION_CURRENT says where the vehicle is in
+its mission. When it shows that the vehicle will not visit a point still to be measured
+(its reached event and reading were lost, or the vehicle flew on while the planner was
+down), the points it passed are measured from the reading history where they can be,
+and the remaining plan goes up again so it goes back for the others. It also tops up a
+windowed mission before the vehicle runs out of it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vehicle_io.items import waypoint_seq
+
+AHEAD_GRACE_S = 1.0  # how long the vehicle must be seen past our next point to act
+WINDOW_REFILL = 4  # top the mission up when this many planned points are left on board
+
+
+@dataclass(kw_only=True)
+class Progress:
+    """Watching MISSION_CURRENT for points passed unmeasured (see the module)."""
+
+    # since when the vehicle is past our next point
+    ahead_since: float | None = field(default=None, init=False)
+    # since when a refill waits for late events
+    refill_since: float | None = field(default=None, init=False)
+
+    def watch_progress(self) -> None:
+        """Catch what the planner missed. When MISSION_CURRENT keeps showing that the
+        vehicle will not visit any point still to be measured (their reached events and
+        readings were lost in a link outage, or it flew on while this planner was
+        down), upload the remaining plan again so it goes back for them. Readings cannot
+        be recovered after the fact, and each point is measured once: a point leaves
+        the plan when its measurement is stored."""
+        v = self.vehicle
+        assert v is not None
+        t = v.telemetry
+        if self.done or not self.uploads or t.mission_seq is None or self.link_down:
+            return
+        if self.pending:
+            return  # a reached point is still being measured
+        last = self.uploads[-1]
+        if t.mission_current_received is None or t.mission_current_received < last.accepted:
+            return
+        first = waypoint_seq(v.autopilot, 0)
+        complete = t.mission_state == 5  # MISSION_STATE_COMPLETE
+        seq = t.mission_seq
+        if self.last_reached is not None and self.last_reached[1] >= last.accepted:
+            seq = max(seq, self.last_reached[0] + 1)  # reached events are more current
+        ahead = [] if complete else last.points[max(0, seq - first):]
+        left = sum(self.slot_of(p) is not None for p in ahead)
+        # Only via-points ahead (a routed leg filled the window): the point they lead to
+        # is in the next window, which is due now.
+        vias_only = left == 0 and len(ahead) > 0
+        if (0 < left <= WINDOW_REFILL or vias_only) and left < len(self.state.plan):
+            # Points it passed unreported come first in the plan: measure them from the
+            # reading history where it can, so the next window does not send it back;
+            # and give their reached events, which may still be on the way, a moment.
+            # The point it is flying to too, if a reading near it is there: it may be
+            # reached already, its event and MISSION_CURRENT still on the way, and a
+            # window starting with it would send the vehicle back.
+            behind = max(0, seq - first)
+            passed = last.points[:behind]
+            self.measure_passed(last.points[:behind + 1], self.clock())
+            if self.done:
+                return
+            now = self.clock()
+            if any(self.slot_of(p) is not None for p in passed):
+                if self.refill_since is None:
+                    self.refill_since = now
+                if now - self.refill_since < AHEAD_GRACE_S:
+                    return
+            self.refill_since = None
+            self.upload("next window")
+            return
+        if left:
+            self.ahead_since = None
+            return
+        now = self.clock()
+        if self.ahead_since is None:
+            self.ahead_since = now
+        elif now - self.ahead_since > AHEAD_GRACE_S:
+            self.ahead_since = None
+            # The points it passed unreported may have their readings in the history.
+            self.measure_passed(last.points[:max(0, seq - first)], now)
+            if self.done:
+                return
+            self.event("gap", f"vehicle at item {t.mission_seq}"
+                              f"{' (complete)' if complete else ''} with "
+                              f"{len(self.state.plan)} points unmeasured; flying back")
+            at_end = complete or t.mission_seq >= waypoint_seq(v.autopilot, last.count - 1)
+            self.upload("catch up")
+            if at_end:
+                # A finished mission stays finished (ArduPilot loiters in AUTO, PX4 holds
+                # in AUTO.LOITER): fly the new one from its first point.
+                self.retry(lambda: v.set_current(first), done=lambda: False)
+                if t.mode == v.autopilot.mode_name("hold"):
+                    self.retry(v.start_mission, done=lambda: t.mode_role == "mission",
+                               unseen=True)
+
+    def measure_passed(self, points: np.ndarray, since: float) -> None:
+        """Measure the given planned points, still in the plan, that have a reading near
+        them in the history (the vehicle passed them, their events lost)."""
+        for p in points:
+            tag = self.nearest_reading(p) if self.slot_of(p) is not None else None
+            if tag is not None:
+                self.event("gap", "measured a point passed unreported from the reading "
+                                  "history")
+                self.measure(p, tag, since)
