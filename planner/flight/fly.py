@@ -68,6 +68,7 @@ class PlanOptions:
     arm_timeout: float = 60.0  # how long pre-arm refusals are waited out
     link: Link | None = None  # `connect` already opened (see `gpht plan`), else opened here
 
+
 @dataclass
 class Planner(Uploading, Matching, Progress, Stepping, Watching):
     """One vehicle's planner process. Its jobs are in their own modules (mixins, each with
