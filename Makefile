@@ -31,22 +31,27 @@ test: lint viewer-deps
 test-sitl: $(STAMP)
 	GPHT_REQUIRE_SITL=1 $(BIN)/pytest -q -m sitl tests/sitl
 
-# The viewer test renders the real Rerun viewer under Xvfb with Mesa's software Vulkan.
+# The viewer test renders the real Rerun viewer under Xvfb with Mesa's software Vulkan
+# (and `make readme-shot` moves its pointer with xdotool).
 # Installed here when missing and root; otherwise that test skips and says why.
 viewer-deps:
-	@if ! command -v Xvfb >/dev/null || ! ls /usr/share/vulkan/icd.d/lvp_icd*.json >/dev/null 2>&1; then \
+	@if ! command -v Xvfb >/dev/null || ! command -v xdotool >/dev/null \
+	    || ! ls /usr/share/vulkan/icd.d/lvp_icd*.json >/dev/null 2>&1; then \
 	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
 	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
-	      xvfb mesa-vulkan-drivers libvulkan1 >/dev/null \
-	    || echo "viewer-deps: could not install xvfb and mesa-vulkan-drivers; the viewer test will skip"; \
-	  else echo "viewer-deps: xvfb and mesa-vulkan-drivers missing (needs root); the viewer test will skip"; fi; \
+	      xvfb xdotool mesa-vulkan-drivers libvulkan1 >/dev/null \
+	    || echo "viewer-deps: could not install xvfb, xdotool and mesa-vulkan-drivers; the viewer test will skip"; \
+	  else echo "viewer-deps: xvfb, xdotool or mesa-vulkan-drivers missing (needs root); the viewer test will skip"; fi; \
 	fi
 
-# README's screenshot: a fresh default run, rendered by the real viewer at its last step.
+# README's screenshots: a fresh default run, rendered by the real viewer at its last step.
 readme-shot: $(STAMP) viewer-deps
 	rm -rf runs/readme-shot
 	$(BIN)/gpht run --config missions/paper.toml --out runs/readme-shot
 	$(BIN)/python -m planner.recording.rerun_shot runs/readme-shot docs/figures/rerun-blueprint.png --width 1600
+	# and what hovering agent 1's estimate reads
+	$(BIN)/python -m planner.recording.rerun_shot runs/readme-shot docs/figures/rerun-tooltip.png \
+	  --hover 194,116 --crop 40,60,480,300
 
 bench: $(STAMP)
 	$(BIN)/python -m bench
