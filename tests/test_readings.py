@@ -93,3 +93,16 @@ def test_position_is_interpolated_and_never_extrapolated():
     assert mid.ok[0] and mid.lon[0] == pytest.approx((pos[0].lon + pos[1].lon) / 2)
     assert not positions_at(h, [pos[-1].time_boot_ms + 10], max_gap_ms=500).ok[0]
     assert not positions_at(h, [1100], max_gap_ms=50).ok[0]  # samples too far apart
+
+
+def test_no_position_between_samples_farther_apart_than_the_gap():
+    """Two samples 2.4 s apart, a reading 1.4 s after the first: each is within 1.5 s of
+    it, but the vehicle may have stopped at a waypoint and turned between them (seen in a
+    `gpht run` at speedup 50, where the stub's positions came 2-4 s apart: the chord put a
+    reading 2 m from where it was taken, and the GP, beside a measurement 1 m away, blew
+    up). Only samples at most `max_gap_ms` apart place a reading."""
+    pos = track(n=2, dt_ms=2400)
+    h = history(pos, range(2))
+    assert not positions_at(h, [1000 + 1400], max_gap_ms=1500).ok[0]
+    assert positions_at(h, [1000 + 1400], max_gap_ms=2400).ok[0]
+    assert positions_at(h, [1000], max_gap_ms=1500).ok[0]  # exactly at a sample

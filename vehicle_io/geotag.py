@@ -94,10 +94,10 @@ def positions_at(positions: History, t_ms: Sequence[int] | np.ndarray,
                  max_gap_ms: int) -> Fixes:
     """The positions at vehicle times `t_ms`, each linear between the samples around it.
 
-    Unknown (`ok` False) where no sample lies within `max_gap_ms` on both sides (or
-    exactly at the time): we never extrapolate, since a vehicle turning at a waypoint
-    leaves straight lines quickly. Positions carry `lat`, `lon`, `rel_alt` and
-    `time_boot_ms`."""
+    Unknown (`ok` False) unless a sample is exactly at the time or the two around it are
+    at most `max_gap_ms` apart: we never extrapolate, nor draw a chord across a long gap,
+    since a vehicle stopping and turning at a waypoint leaves straight lines quickly.
+    Positions carry `lat`, `lon`, `rel_alt` and `time_boot_ms`."""
     t = np.asarray(t_ms, dtype=np.int64)
     samples = (positions.between(int(t.min()) - max_gap_ms, int(t.max()) + max_gap_ms)
                if len(t) else [])  # fmt: skip
@@ -112,7 +112,7 @@ def positions_at(positions: History, t_ms: Sequence[int] | np.ndarray,
     b = np.minimum(i, n - 1)
     a = np.maximum(i - 1, 0)
     exact = (i < n) & (pt[b] == t)
-    ok = exact | ((i > 0) & (i < n) & (t - pt[a] <= max_gap_ms) & (pt[b] - t <= max_gap_ms))
+    ok = exact | ((i > 0) & (i < n) & (pt[b] - pt[a] <= max_gap_ms))
     span = np.where(pt[b] > pt[a], pt[b] - pt[a], 1)
     w = np.where(exact, 1.0, np.clip((t - pt[a]) / span, 0.0, 1.0))
     lat, lon, alt = (np.where(ok, c[a] + w * (c[b] - c[a]), np.nan) for c in cols)
