@@ -118,7 +118,7 @@ def build(args) -> tuple[list[SimVehicle], TruthLog | None]:
         raise GphtError("--latency, --jitter, --rate, --sensor-rate and the delays must "
                         "be positive")
     s = _scenario(args)
-    n = s.scenario["agents"]
+    n = s.scenario.agents
     if not 1 <= n <= 250:
         raise GphtError(f"--vehicles: must be in 1..250, got {n}")
     geo = GeoFrame.from_scenario(s)
@@ -127,25 +127,25 @@ def build(args) -> tuple[list[SimVehicle], TruthLog | None]:
     w, vt = s.world, s.vehicle
     cfg = StubConfig(
         personality=persona, position_hz=args.rate,
-        sensor_hz=vt["sensor_rate_hz"] if args.sensor_rate is None else args.sensor_rate,
-        sensor_name=vt["sensor_name"], sensor_noise=vt["sensor_noise"],
+        sensor_hz=vt.sensor_rate_hz if args.sensor_rate is None else args.sensor_rate,
+        sensor_name=vt.sensor_name, sensor_noise=vt.sensor_noise,
         gps_delay_s=args.gps_delay, home_delay_s=args.home_delay,
-        prearm_delay_s=args.prearm_delay, max_alt_m=w["max_altitude_m"],
-        fence_margin_m=w["fence_margin_m"],
+        prearm_delay_s=args.prearm_delay, max_alt_m=w.max_altitude_m,
+        fence_margin_m=w.fence_margin_m,
     )
     out = _parse_out(args.out) if args.out else None
     # Read before any port is opened; the key stays in memory, never printed.
     key = read_key(args.signing_key) if args.signing_key else None
     truth = TruthLog(args.truth_log) if args.truth_log else None
-    rng = random.Random(s.scenario["seed"])
+    rng = random.Random(s.scenario.seed)
     epoch_us = int(time.time() * 1e6)
     vehicles = []
     for i, (x, y) in enumerate(homes(s)):
         sysid = i + 1
         params = Params(
-            speed=vt["speed_m_s"], accel=vt["accel_m_s2"], climb=vt["climb_m_s"],
-            acceptance=vt["acceptance_m"], takeoff_alt=w["altitude_m"],
-            rtl_alt=min(max(w["altitude_m"], 15.0), w["max_altitude_m"]),
+            speed=vt.speed_m_s, accel=vt.accel_m_s2, climb=vt.climb_m_s,
+            acceptance=vt.acceptance_m, takeoff_alt=w.altitude_m,
+            rtl_alt=min(max(w.altitude_m, 15.0), w.max_altitude_m),
         )
         e, nn = geo.to_enu(x, y)
         try:

@@ -57,13 +57,13 @@ def test_the_site_sets_a_domain_in_metres_at_its_south_west_corner():
     s = load(SITE)
     ext = geojson_exterior()
     lat0, lon0 = min(a for a, _ in ext), min(o for _, o in ext)
-    assert s.world["origin"] == (lat0, lon0, ALT)
-    (x0, x1), (y0, y1) = s.domain["x"], s.domain["y"]
+    assert s.world.origin == (lat0, lon0, ALT)
+    (x0, x1), (y0, y1) = s.domain.x, s.domain.y
     assert (x0, y0) == (0.0, 0.0) and 395 < x1 < 405 and 295 < y1 < 305
-    assert s.world["side_m"] == max(x1, y1)
+    assert s.world.side_m == max(x1, y1)
     assert GeoFrame.from_scenario(s).metres_per_unit == 1.0
     # 5 m cells: round(W / 5) + 1 nodes along x, round(H / 5) + 1 along y
-    assert s.tables["area"]["cell_m"] == 5.0
+    assert s.area_spec.cell_m == 5.0
     g = s.grid
     assert (g.nx, g.ny) == (round(x1 / 5) + 1, round(y1 / 5) + 1) == (81, 61)
     assert g.shape == (61, 81) and g.extent == (0.0, x1, 0.0, y1)
@@ -77,28 +77,28 @@ def test_the_site_sets_a_domain_in_metres_at_its_south_west_corner():
 
 def test_unit_square_length_defaults_scale_by_the_longer_side():
     s = load(SITE)
-    side = s.world["side_m"]
-    assert s.gp["beta"] == pytest.approx(default("gp", "beta") * side)
-    assert s.gp["beta_bounds"] == pytest.approx((0.01 * side, side))
+    side = s.world.side_m
+    assert s.gp.beta == pytest.approx(default("gp", "beta") * side)
+    assert s.gp.beta_bounds == pytest.approx((0.01 * side, side))
     for table, key in (("hotspots", "r_min"), ("hotspots", "r_max"), ("sharing", "R_c")):
-        assert s.tables[table][key] == pytest.approx(default(table, key) * side)
+        assert getattr(getattr(s, table), key) == pytest.approx(default(table, key) * side)
     given = validate(site_raw() | {"gp": {"beta": 25.0}, "sharing": {"R_c": 50.0}}, SITE)
-    assert given.gp["beta"] == 25.0 and given.sharing["R_c"] == 50.0
-    assert given.hotspots["r_min"] == pytest.approx(0.05 * side)
+    assert given.gp.beta == 25.0 and given.sharing.R_c == 50.0
+    assert given.hotspots.r_min == pytest.approx(0.05 * side)
 
 
 def test_cell_m_defaults_to_about_100_nodes_on_the_longer_side():
     raw = site_raw()
     del raw["area"]["cell_m"]
     s = validate(raw, SITE)
-    assert s.tables["area"]["cell_m"] == pytest.approx(s.world["side_m"] / 99)
-    assert s.grid.nx == 100 and s.grid.ny == round(s.domain["y"][1] / (s.world["side_m"] / 99)) + 1
+    assert s.area_spec.cell_m == pytest.approx(s.world.side_m / 99)
+    assert s.grid.nx == 100 and s.grid.ny == round(s.domain.y[1] / (s.world.side_m / 99)) + 1
 
 
 def test_the_plan_and_the_geojson_give_the_same_allowed_region():
     a = load(SITE)
     b = validate(site_raw(file="site.plan"), SITE)
-    assert b.world["origin"] == a.world["origin"] and b.domain == a.domain
+    assert b.world.origin == a.world.origin and b.domain == a.domain
     assert shapely.symmetric_difference(a.area.allowed, b.area.allowed).area < 1.0
     assert a.area.boundary_latlon == b.area.boundary_latlon
 
@@ -136,7 +136,7 @@ def test_a_plan_exclusion_circle_is_kept_out_whole(tmp_path):
 def test_projected_vertices_agree_with_pymap3d_and_round_trip():
     s = load(SITE)
     frame = GeoFrame.from_scenario(s)
-    lat0, lon0, alt0 = s.world["origin"]
+    lat0, lon0, alt0 = s.world.origin
     ext = np.array(geojson_exterior())
     x, y = frame.from_geodetic(ext[:, 0], ext[:, 1])
     e, n, _ = pymap3d.geodetic2enu(ext[:, 0], ext[:, 1], alt0, lat0, lon0, alt0)
@@ -163,7 +163,7 @@ def test_forbidden_mask_matches_shapely():
     np.testing.assert_array_equal(mask.ravel(), want)
     assert 0.1 < mask.mean() < 0.5
     rng = np.random.default_rng(4)
-    pts = rng.random((2000, 2)) * [s.domain["x"][1] + 40, s.domain["y"][1] + 40] - 20
+    pts = rng.random((2000, 2)) * [s.domain.x[1] + 40, s.domain.y[1] + 40] - 20
     want = np.array([s.area.allowed.contains(shapely.Point(p)) for p in pts])
     np.testing.assert_array_equal(s.area.contains(pts), want)
     # the building and the road are forbidden, the open field is not
@@ -185,7 +185,7 @@ def test_site_homes_and_initial_plans_lie_in_the_allowed_region():
     assert not np.array_equal(initial_plans(other), plans)
     assert not np.array_equal(homes(other), h)
     # space-filling: every quarter of the bounding box gets some of each agent's points
-    mid = [s.domain["x"][1] / 2, s.domain["y"][1] / 2]
+    mid = [s.domain.x[1] / 2, s.domain.y[1] / 2]
     for p in plans:
         quarters = {(bool(a), bool(b)) for a, b in p > mid}
         assert len(quarters) == 4
@@ -244,12 +244,12 @@ def test_random_areas_with_holes(case):
         s = validate({"scenario": {"agents": 4, "n_trn": 25, "seed": seed},
                       "area": {"file": str(area), "cell_m": shell.length / 200},
                       "world": {"origin": [0.0, 0.0, ALT]}})
-    assert s.domain["x"][0] == s.domain["y"][0] == 0.0
-    assert s.world["side_m"] == max(s.domain["x"][1], s.domain["y"][1])
+    assert s.domain.x[0] == s.domain.y[0] == 0.0
+    assert s.world.side_m == max(s.domain.x[1], s.domain.y[1])
     # the shell minus the holes, each vertex put on the tangent plane at the scenario's
     # origin by pymap3d itself (the planes at the star's centre and at the corner differ
     # by a rotation of up to metres here, so the drawn polygon is no reference)
-    lat0, lon0, alt0 = s.world["origin"]
+    lat0, lon0, alt0 = s.world.origin
 
     def projected(ring):
         lon, lat = np.asarray(ring).T
@@ -260,8 +260,8 @@ def test_random_areas_with_holes(case):
                                 shapely.union_all([projected(r) for r in rings[1:]]))
     # ... less the sliver south of y = 0 where the plane puts the southern edge's ends (at
     # most W^2 / 2R south, over a width below W), which the domain leaves out
-    width = s.domain["x"][1]
-    box = shapely.box(0.0, 0.0, width, s.domain["y"][1])
+    width = s.domain.x[1]
+    box = shapely.box(0.0, 0.0, width, s.domain.y[1])
     assert shapely.difference(expect, box).area < width**3 / (2 * 6.3e6)
     clipped = shapely.intersection(expect, box)
     assert shapely.symmetric_difference(clipped, s.area.allowed).area < 1e-6 * expect.area
@@ -281,29 +281,29 @@ def test_random_areas_with_holes(case):
 @pytest.mark.parametrize("name", ["paper", "sources_plume", "sources_spread", "team16"])
 def test_old_scenarios_load_as_before(name):
     s = load(MISSIONS / f"{name}.toml")
-    assert s.area is None and "area" not in s.tables
+    assert s.area is None and s.area_spec is None
     assert "'area'" not in repr(s) and "area=" not in repr(s)  # the sweep's job keys
     d = s.domain
-    assert s.grid == Grid.square(d["x"], d["y"], d["grid"])
+    assert s.grid == Grid.square(d.x, d.y, d.grid)
     # the draws as they were before [area] existed, the same numbers exactly
-    n, m, seed = s.scenario["agents"], s.scenario["n_trn"], s.scenario["seed"]
+    n, m, seed = s.scenario.agents, s.scenario.n_trn, s.scenario.seed
     lo, hi = s.grid.lo, s.grid.hi
     plans = lo + np.random.default_rng([seed, 2]).random((n, m, 2)) * (hi - lo)
     np.testing.assert_array_equal(initial_plans(s), plans)
-    if s.world["homes"] is None:
+    if s.world.homes is None:
         h = lo + np.random.default_rng([seed, 1]).random((n, 2)) * (hi - lo)
         np.testing.assert_array_equal(homes(s), h)
     else:
-        np.testing.assert_array_equal(homes(s), np.asarray(s.world["homes"][:n]))
+        np.testing.assert_array_equal(homes(s), np.asarray(s.world.homes[:n]))
 
 
 def test_the_paper_scenario_defaults_are_untouched():
     s = load(MISSIONS / "paper.toml")
-    assert (s.gp["beta"], s.gp["beta_bounds"]) == (0.1, (0.01, 1.0))
-    assert (s.hotspots["r_min"], s.hotspots["r_max"]) == (0.05, 0.15)
-    assert s.sharing["R_c"] == 0.05 == s.raw["sharing"]["R_c"]  # as the file gives it
-    assert validate({}).sharing["R_c"] == default("sharing", "R_c") == 0.2
-    assert s.world["side_m"] == 200.0 and s.grid.shape == (100, 100)
+    assert (s.gp.beta, s.gp.beta_bounds) == (0.1, (0.01, 1.0))
+    assert (s.hotspots.r_min, s.hotspots.r_max) == (0.05, 0.15)
+    assert s.sharing.R_c == 0.05 == s.raw["sharing"]["R_c"]  # as the file gives it
+    assert validate({}).sharing.R_c == default("sharing", "R_c") == 0.2
+    assert s.world.side_m == 200.0 and s.grid.shape == (100, 100)
 
 
 # --- bad input: one line, status 2, nothing written lost ------------------------------

@@ -131,10 +131,10 @@ def test_no_waypoint_leaves_the_operating_area(points):
     pts = bounded(np.array(points, dtype=float), lo, hi)
     assert pts.shape == (len(points), 2)
     assert np.all(np.isfinite(pts)) and np.all(pts >= lo) and np.all(pts <= hi)
-    for lat, lon, alt in frame.waypoints(pts, min(20.0, s.world["max_altitude_m"])):
+    for lat, lon, alt in frame.waypoints(pts, min(20.0, s.world.max_altitude_m)):
         x, y = frame.from_geodetic(lat, lon)
         assert frame.contains(float(x), float(y), margin_m=0.01)
-        assert alt <= s.world["max_altitude_m"]
+        assert alt <= s.world.max_altitude_m
 
 
 def test_readings_far_outside_the_stated_bounds_are_implausible():

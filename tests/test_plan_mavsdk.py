@@ -135,7 +135,7 @@ async def fly_mavsdk(s: Scenario, port: int, personality: str) -> Flight:
     frame = GeoFrame.from_scenario(s)
     cfg = AgentConfig.from_scenario(s, 1)
     state = new_agent(cfg, initial_plans(s)[0], homes(s)[0])
-    alt, acceptance = s.world["altitude_m"], s.vehicle["acceptance_m"]
+    alt, acceptance = s.world.altitude_m, s.vehicle.acceptance_m
     first_seq = 1 if personality == "ardupilot" else 0
     flight = Flight(state)
 
@@ -181,7 +181,7 @@ async def fly_mavsdk(s: Scenario, port: int, personality: str) -> Flight:
                 kind = msg.message_name
                 if kind == "GLOBAL_POSITION_INT":
                     position = data
-                elif kind == "NAMED_VALUE_FLOAT" and data["name"] == s.vehicle["sensor_name"]:
+                elif kind == "NAMED_VALUE_FLOAT" and data["name"] == s.vehicle.sensor_name:
                     reading = data
                 elif kind == "MISSION_ACK" and data["type"] == MISSION_ACCEPTED:
                     # Capped: a repeated ACK (MAVSDK re-sent the last item) is not a mission.
@@ -236,7 +236,7 @@ def run_ours(s: Scenario, out: Path, personality: str) -> dict:
 def test_mavsdk_and_own_client_agree(scenario: Scenario, tmp_path: Path, personality: str):
     g = field_of(scenario)
     truth = g(scenario.test_points())
-    threshold = scenario.hotspots["threshold"]
+    threshold = scenario.hotspots.threshold
 
     stub = StubProcess("--config", str(scenario.path), "--speedup", str(SPEEDUP),
                        "--personality", personality)  # fmt: skip

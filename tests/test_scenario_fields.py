@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from planner.scenario import ScenarioError, homes, initial_plans, load, validate
+from planner.scenario import FieldSpec, ScenarioError, Source, homes, initial_plans, load, validate
 from planner.scenario.fields import GridField, Sources, make_field, paper
 
 pytestmark = pytest.mark.unit
@@ -13,10 +13,10 @@ pytestmark = pytest.mark.unit
 
 def test_paper_scenario_loads_with_the_papers_values():
     s = load("missions/paper.toml")
-    assert s.scenario["agents"] == 4 and s.scenario["n_trn"] == 100
-    assert s.domain["grid"] == 100 and s.test_points().shape == (10_000, 2)
-    assert (s.gp["alpha"], s.gp["beta"], s.hotspots["threshold"]) == (1.0, 0.1, 1.0)
-    assert (s.hotspots["r_min"], s.hotspots["r_max"], s.hotspots["sensitivity"]) == (
+    assert s.scenario.agents == 4 and s.scenario.n_trn == 100
+    assert s.domain.grid == 100 and s.test_points().shape == (10_000, 2)
+    assert (s.gp.alpha, s.gp.beta, s.hotspots.threshold) == (1.0, 0.1, 1.0)
+    assert (s.hotspots.r_min, s.hotspots.r_max, s.hotspots.sensitivity) == (
         0.05, 0.15, 1.0)
 
 
@@ -61,9 +61,9 @@ def test_paper_field_values():
 
 
 def test_sources_field_is_a_sum_of_gaussians():
-    f = make_field({"kind": "sources", "background": 0.1,
-                    "sources": [{"x": 0.2, "y": 0.2, "strength": 2.0, "width": 0.1},
-                                {"x": 0.8, "y": 0.5, "strength": 1.0, "width": 0.05}]})
+    f = make_field(FieldSpec(kind="sources", background=0.1,
+                             sources=(Source(x=0.2, y=0.2, strength=2.0, width=0.1),
+                                      Source(x=0.8, y=0.5, strength=1.0, width=0.05))))
     assert isinstance(f, Sources)
     assert f(np.array([0.2, 0.2])) == pytest.approx(2.1 + np.exp(-(0.36 + 0.09) / 0.005))
     assert f(np.array([[0.8, 0.5], [5.0, 5.0]])) == pytest.approx([1.1, 0.1], abs=1e-6)

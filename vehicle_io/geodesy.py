@@ -28,9 +28,11 @@ class GeoFrame:
 
     @classmethod
     def from_scenario(cls, scenario) -> GeoFrame:
+        # Any object with the tables of planner.scenario.Scenario (vehicle_io imports
+        # nothing of ours): world.origin, world.side_m, domain.x and domain.y.
         w, d = scenario.world, scenario.domain
-        lat, lon, alt = w["origin"]
-        return cls(lat, lon, alt, tuple(d["x"]), tuple(d["y"]), w["side_m"])
+        lat, lon, alt = w.origin
+        return cls(lat, lon, alt, tuple(d.x), tuple(d.y), w.side_m)
 
     @property
     def metres_per_unit(self) -> float:

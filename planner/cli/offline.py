@@ -90,14 +90,14 @@ def cmd_sim(args) -> int:
     s = load(args.config)
     if args.seed is not None:
         s = s.with_overrides(scenario={"seed": args.seed})
-    method = args.method or s.scenario["method"]
-    with Progress(TextColumn(f"{s.scenario['name']} {method}"), BarColumn(),
+    method = args.method or s.scenario.method
+    with Progress(TextColumn(f"{s.scenario.name} {method}"), BarColumn(),
                   MofNCompleteColumn(), TimeElapsedColumn(), transient=True) as bar:
-        task = bar.add_task("steps", total=s.scenario["n_trn"])
+        task = bar.add_task("steps", total=s.scenario.n_trn)
         target = sim_target(args, s, method)
         rec = simulate(s, method, progress=lambda t: bar.update(task, completed=t),
                        rerun=target)
-    Console().print(agent_table(rec, f"{s.scenario['name']}: {method}, seed {rec.seed}"))
+    Console().print(agent_table(rec, f"{s.scenario.name}: {method}, seed {rec.seed}"))
     if target:
         Console().print(f"recorded {finish_recording(target, args.rerun)}")
     if args.out:
@@ -141,11 +141,11 @@ def summarise(by_method: dict[str, list[RunRecord]] | dict[str, list[dict[str, f
 def cmd_compare(args) -> int:
     configs = args.config if isinstance(args.config, list) else [args.config]
     scenarios = [load(c) for c in configs]
-    names = [s.scenario["name"] for s in scenarios]
+    names = [s.scenario.name for s in scenarios]
     if len(configs) > 1 and len(set(names)) < len(names):
         raise GphtError(f"--config: scenario names must differ to share --out, got {names}")
     for path, s in zip(configs, scenarios, strict=True):
-        out = args.out if len(configs) == 1 else args.out / s.scenario["name"]
+        out = args.out if len(configs) == 1 else args.out / s.scenario.name
         _compare_one(args, path, s, out)
     return 0
 
@@ -161,9 +161,9 @@ def _compare_one(args, config, s, out: Path) -> None:
     if family is not None:
         _compare_family(args, s, family, methods, out)
         return
-    seed0 = s.scenario["seed"]
+    seed0 = s.scenario.seed
     jobs = [(s, seed0 + k, m) for k in range(args.seeds) for m in methods]
-    results = _sweep(args, f"compare {s.scenario['name']}", jobs,
+    results = _sweep(args, f"compare {s.scenario.name}", jobs,
                      [f"{m}-seed{seed}" for _, seed, m in jobs], out)
     by_method: dict[str, list[RunRecord]] = {m: [] for m in methods}
     for (_, _, m), rec in zip(jobs, results, strict=True):
@@ -181,7 +181,7 @@ def _compare_one(args, config, s, out: Path) -> None:
     console = Console()
     if not console.is_terminal:
         console = Console(width=160)  # piped or logged: keep every column's figures whole
-    table = Table(title=f"{s.scenario['name']}: means over {args.seeds} seeds")
+    table = Table(title=f"{s.scenario.name}: means over {args.seeds} seeds")
     table.add_column("method")
     keys = [k for k in metrics.keys("compare") if k in summary[methods[0]]]
     for k in keys:
@@ -248,9 +248,9 @@ def _compare_family(args, s: Scenario, family: str, methods: list[str], out: Pat
         raise InputError(f"--noise-of-range: must be >= 0, got {noise}")
     fields = [family_scenario(s, family, k, args.family_seed, noise)
               for k in range(args.fields)]
-    seed0 = s.scenario["seed"]
+    seed0 = s.scenario.seed
     jobs = [(f, seed0 + j, m) for f in fields for j in range(args.seeds) for m in methods]
-    names = [f"{m}-field{f.field['index']}-seed{seed}" for f, seed, m in jobs]
+    names = [f"{m}-field{f.field.index}-seed{seed}" for f, seed, m in jobs]
     results = iter(_sweep(args, f"compare {family} x {args.fields}", jobs, names, out,
                           fn=_run_team))
     # Means over seeds on each field, then their spread across fields.
@@ -260,10 +260,10 @@ def _compare_family(args, s: Scenario, family: str, methods: list[str], out: Pat
         for _ in range(args.seeds):
             for m in methods:
                 by_method[m].append(next(results))
-        g = generate(family, f.field["index"], s.domain["x"], s.domain["y"], args.family_seed)
-        per_field.append({"index": f.field["index"], "family": g.family,
+        g = generate(family, f.field.index, s.domain.x, s.domain.y, args.family_seed)
+        per_field.append({"index": f.field.index, "family": g.family,
                           "length_scale": g.length_scale,
-                          "sensor_noise": f.vehicle["sensor_noise"], **summarise(by_method)})
+                          "sensor_noise": f.vehicle.sensor_noise, **summarise(by_method)})
     keys = [k for k in per_field[0][methods[0]] if k != "seeds"]
     across = {m: {k: spread([p[m][k] for p in per_field]) for k in keys} for m in methods}
     changes = {f"{m} vs {base}": {
@@ -279,7 +279,7 @@ def _compare_family(args, s: Scenario, family: str, methods: list[str], out: Pat
     console = Console()
     if not console.is_terminal:
         console = Console(width=200)
-    table = Table(title=f"{s.scenario['name']} on {args.fields} {family} fields, "
+    table = Table(title=f"{s.scenario.name} on {args.fields} {family} fields, "
                         f"{args.seeds} seeds each: median [10th, 90th percentile] across fields")
     table.add_column("method")
     shown = [k for k in metrics.keys("compare") if k in keys]

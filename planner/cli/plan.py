@@ -71,11 +71,11 @@ def _plan(args, link, signing_key: bytes | None) -> int:
     s = load(args.config)
     peers = tuple(_endpoint("--peers", p) for p in args.peers.split(",") if p.strip())
     peer_key = read_key(args.peer_key) if args.peer_key else None
-    if not 1 <= args.agent <= s.scenario["agents"]:
-        raise InputError(f"--agent: must be 1..{s.scenario['agents']}, got {args.agent}")
+    if not 1 <= args.agent <= s.scenario.agents:
+        raise InputError(f"--agent: must be 1..{s.scenario.agents}, got {args.agent}")
     logger = logger_from_args(args, args.run_id, AgentConfig.from_scenario(s, args.agent),
-                              agents=list(range(1, s.scenario["agents"] + 1)),
-                              value_range=s.field["bounds"])
+                              agents=list(range(1, s.scenario.agents + 1)),
+                              value_range=s.field.bounds)
     opts = PlanOptions(
         agent=args.agent, connect=args.connect, out=args.out, system_id=args.system_id,
         listen=_endpoint("--listen", args.listen) if args.listen else None, peers=peers,

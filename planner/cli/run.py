@@ -122,7 +122,7 @@ def sitl_homes(s: Scenario) -> list[tuple[float, float, float]]:
 
 def cmd_run(args) -> int:
     s = load(args.config)
-    n = s.scenario["agents"]
+    n = s.scenario.agents
     fleet_sitl = sitl_of(args)
     if fleet_sitl is not None:
         fleet_sitl.check()  # a missing binary fails here, before any process starts
@@ -169,7 +169,7 @@ def cmd_run(args) -> int:
             planners.append(group.start(argv, out / f"agent-{i}.log"))
         console.print(f"run {run_id}: {n} vehicles ({kind}, speedup "
                       f"{args.speedup:g}) in {out}")
-        total = n * s.scenario["n_trn"]
+        total = n * s.scenario.n_trn
         with Progress(TextColumn("measurements"), BarColumn(), MofNCompleteColumn(),
                       TimeElapsedColumn(), console=console, transient=True) as bar:
             task = bar.add_task("run", total=total)
@@ -211,7 +211,7 @@ def cmd_run(args) -> int:
     gis_files = gis.write_gis(out, rec, GeoFrame.from_scenario(s), mask=rec.scored)
     if args.rerun == "on":
         log_scores(out / SCORES_FILE, run_id, rec, out)
-    console.print(agent_table(rec, f"run {run_id}: {s.scenario['name']}"))
+    console.print(agent_table(rec, f"run {run_id}: {s.scenario.name}"))
     console.print(run_table(per_agent, team))
     console.print(f"wall time {wall:.1f} s; wrote {out / 'summary.json'}, figures, "
                   f"{', '.join(p.name for p in gis_files)}, agent-I.sqlite and "
@@ -223,7 +223,7 @@ def cmd_run(args) -> int:
 
 def start_stub(args, s: Scenario, out: Path, group: ProcessGroup, stub_keys: list[object]):
     """`gpht stub` with the scenario's vehicles; (its process, each planner's --connect)."""
-    n = s.scenario["agents"]
+    n = s.scenario.agents
     vehicle_ports = free_udp_ports(n, consecutive=True)
     stub_log = out / "stub.log"
     stub = group.start(gpht_command(
@@ -245,7 +245,7 @@ def reported_tracks(s: Scenario, out: Path) -> dict[int, tuple[np.ndarray, np.nd
     Each reboot restarts the vehicle clock, so later boots continue after earlier ones."""
     frame = GeoFrame.from_scenario(s)
     tracks = {}
-    for i in range(1, s.scenario["agents"] + 1):
+    for i in range(1, s.scenario.agents + 1):
         path = out / f"agent-{i}.sqlite"
         if not path.exists():
             continue
@@ -301,10 +301,10 @@ def flown_tracks(path: Path) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarr
 def record_world(s: Scenario, out: Path, run_id: str, connect: str | None) -> None:
     """The run's static part: what the planners never see (the true field)."""
     cfg = AgentConfig.from_scenario(s, 1)
-    agents = list(range(1, s.scenario["agents"] + 1))
+    agents = list(range(1, s.scenario.agents + 1))
     with WorldLogger.open(out, run_id, agents=agents, connect=connect) as world:
-        world.log_config(name=s.scenario["name"], method=s.scenario["method"],
-                         seed=s.scenario["seed"], threshold=cfg.threshold,
+        world.log_config(name=s.scenario.name, method=s.scenario.method,
+                         seed=s.scenario.seed, threshold=cfg.threshold,
                          grid_shape=cfg.grid_shape, extent=cfg.extent, agents=len(agents))
         world.log_truth(field_of(s)(s.test_points()))
 
@@ -319,7 +319,7 @@ def score(s: Scenario, out: Path) -> tuple[RunRecord, list[dict[str, float]], li
     tracks = flown_tracks(truth_log) if truth_log.exists() else reported_tracks(s, out)
     metres = GeoFrame.from_scenario(s).metres_per_unit
     records, per_agent, latencies = [], [], []
-    for i in range(1, s.scenario["agents"] + 1):
+    for i in range(1, s.scenario.agents + 1):
         path = out / f"agent-{i}.sqlite"
         if not path.exists():
             continue
@@ -368,7 +368,7 @@ def score(s: Scenario, out: Path) -> tuple[RunRecord, list[dict[str, float]], li
     if not records:
         raise GphtError(f"no planner store in {out}")
     cfg0 = AgentConfig.from_scenario(s, 1)
-    rec = RunRecord("run:" + s.scenario["method"], s.scenario["seed"], cfg0.threshold,
+    rec = RunRecord("run:" + s.scenario.method, s.scenario.seed, cfg0.threshold,
                     cfg0.extent, cfg0.grid_shape, truth, records, scored=cfg0.scored)
     return rec, per_agent, latencies
 

@@ -72,25 +72,25 @@ class AgentConfig:
     @classmethod
     def from_scenario(cls, s: Scenario, agent: int, method: str | None = None) -> AgentConfig:
         grid = s.grid
-        area = getattr(s, "area", None)
+        area = s.area
         outside = None if area is None else area.forbidden_mask(grid)
         # Planning keeps off every cell a zone touches, however small the zone (the
         # nodes within half a cell's diagonal of one), and as far again as a vehicle
         # overshoots a turn, v^2 / 2a (a survey area's domain is in metres).
-        v = s.vehicle
+        v, gp, h = s.vehicle, s.gp, s.hotspots
         touched = None if area is None else area.forbidden_mask(
             grid, margin_m=0.5 * float(np.hypot(*grid.spacing))
-            + v["speed_m_s"] ** 2 / (2.0 * v["accel_m_s2"]))
+            + v.speed_m_s ** 2 / (2.0 * v.accel_m_s2))
+        assert gp.beta_bounds is not None  # the loader fills it in
         return cls(
-            agent=agent, method=method or s.scenario["method"], seed=s.scenario["seed"],
+            agent=agent, method=method or s.scenario.method, seed=s.scenario.seed,
             test_points=grid.points(), grid_shape=grid.shape, extent=grid.extent,
-            alpha=s.gp["alpha"], beta=s.gp["beta"], noise=s.gp["noise"],
-            threshold=s.hotspots["threshold"], r_min=s.hotspots["r_min"],
-            r_max=s.hotspots["r_max"], sensitivity=s.hotspots["sensitivity"],
-            max_tries=s.hotspots["max_tries"], sharing=s.sharing["mode"], R_c=s.sharing["R_c"],
-            kappa=s.hotspots["kappa"], learn=s.gp["learn"], refit_every=s.gp["refit_every"],
-            restarts=s.gp["restarts"], alpha_bounds=s.gp["alpha_bounds"],
-            beta_bounds=s.gp["beta_bounds"], noise_bounds=s.gp["noise_bounds"],
+            alpha=gp.alpha, beta=gp.beta, noise=gp.noise,
+            threshold=h.threshold, r_min=h.r_min, r_max=h.r_max, sensitivity=h.sensitivity,
+            max_tries=h.max_tries, sharing=s.sharing.mode, R_c=s.sharing.R_c,
+            kappa=h.kappa, learn=gp.learn, refit_every=gp.refit_every,
+            restarts=gp.restarts, alpha_bounds=gp.alpha_bounds,
+            beta_bounds=gp.beta_bounds, noise_bounds=gp.noise_bounds,
             forbidden=None if touched is None else nofly.forbidden_cells(touched),
             scored=None if outside is None else ~outside.ravel(),
         )

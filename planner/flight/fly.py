@@ -155,15 +155,15 @@ class Planner:
 
     def __post_init__(self) -> None:
         s, o = self.scenario, self.options
-        if not 1 <= o.agent <= s.scenario["agents"]:
-            raise GphtError(f"--agent: must be 1..{s.scenario['agents']}, got {o.agent}")
+        if not 1 <= o.agent <= s.scenario.agents:
+            raise GphtError(f"--agent: must be 1..{s.scenario.agents}, got {o.agent}")
         o.out.mkdir(parents=True, exist_ok=True)
         self.frame = GeoFrame.from_scenario(s)
         self.config = AgentConfig.from_scenario(s, o.agent)
-        self.altitude = s.world["altitude_m"]
-        self.virtual_field = (field_of(s) if s.vehicle["sensor"] == "virtual"
+        self.altitude = s.world.altitude_m
+        self.virtual_field = (field_of(s) if s.vehicle.sensor == "virtual"
                               or o.virtual_sensor else None)
-        near = max(NEAR_M, 3 * s.vehicle["acceptance_m"])
+        near = max(NEAR_M, 3 * s.vehicle.acceptance_m)
         self.tagger = Tagger(self.frame, near, self.virtual_field)
         self.store = Store(o.out / f"agent-{o.agent}.sqlite")
         self.store.set_meta(agent=o.agent, run_id=o.run_id, connect=o.connect,
@@ -198,7 +198,7 @@ class Planner:
     def mission_points(self, plan: np.ndarray) -> list[tuple[float, float, float]]:
         """The plan as (lat, lon, rel_alt) inside the operating area (see `bounded`)."""
         pts = bounded(plan, self.config.lo, self.config.hi)
-        alt = min(self.altitude, self.scenario.world["max_altitude_m"])
+        alt = min(self.altitude, self.scenario.world.max_altitude_m)
         return self.frame.waypoints(pts, alt)
 
     # --- the mission ---------------------------------------------------------------------
@@ -218,7 +218,7 @@ class Planner:
         assert v is not None
         # The route's via-points (method `safe`) come first; they are flown, not measured:
         # a reached via-point is not in the plan, so `on_reached` passes it by.
-        window = self.scenario.vehicle["mission_window"]
+        window = self.scenario.vehicle.mission_window
         points, measured = mission(self.state, limit=window or None)
         lead = self.lead_in(points)
         points = np.vstack([lead, points])
@@ -236,7 +236,7 @@ class Planner:
                                        measured[:board.count - keep]])
             first = keep
         items = v.waypoint_mission(self.mission_points(points),
-                                   self.scenario.vehicle["acceptance_m"])
+                                   self.scenario.vehicle.acceptance_m)
         how = "full"
         started_ms = v.telemetry.time_boot_ms or 0
         record = lambda outcome, latency=None: self.store.add_upload(  # noqa: E731
@@ -443,7 +443,7 @@ class Planner:
             self.save_plan("reached out of order")
         self.tagger.use(tag)
         value = tag.value
-        if not plausible(value, self.scenario.field["bounds"]):
+        if not plausible(value, self.scenario.field.bounds):
             self.event("bad-reading", f"reading {value} at measurement {st.step} "
                                       "kept out of the GP")
             value = math.nan
@@ -512,7 +512,7 @@ class Planner:
             link = o.link or Link(o.connect, signing_key=o.signing_key)
             self.vehicle = Vehicle.attach(
                 link, target_system=o.system_id or o.agent, timeout=o.heartbeat_timeout,
-                sensor_name=s.vehicle["sensor_name"] if self.virtual_field is None else None)
+                sensor_name=s.vehicle.sensor_name if self.virtual_field is None else None)
             self.store.set_meta(sensor="virtual" if self.virtual_field else "vehicle")
             self.store.set_meta(status="flying", autopilot=self.vehicle.autopilot.name)
             if not self.done:
@@ -548,7 +548,7 @@ class Planner:
         # The scenario's speed, not the autopilot's default (5 m/s on PX4, 10 on
         # ArduCopter): mission times then compare across vehicles and the simulator.
         try:
-            v.set_speed(self.scenario.vehicle["speed_m_s"])
+            v.set_speed(self.scenario.vehicle.speed_m_s)
         except CommandError as exc:
             self.event("speed", f"cruise speed not set: {exc}")
 
@@ -811,7 +811,7 @@ class Planner:
         if not len(vias):
             return
         items = v.waypoint_mission(self.mission_points(vias),
-                                   self.scenario.vehicle["acceptance_m"])
+                                   self.scenario.vehicle.acceptance_m)
         v.update_mission(None, items)
         self.on_board = None  # not the plan's mission: a later upload sends it whole
         since = time.monotonic()
@@ -821,7 +821,7 @@ class Planner:
         self.retry(v.start_mission, done=lambda: v.telemetry.mode_role == "mission",
                    unseen=True)
         last = len(items) - 1
-        speed = self.scenario.vehicle["speed_m_s"]
+        speed = self.scenario.vehicle.speed_m_s
         length_m = float(np.sum(np.linalg.norm(np.diff(
             np.vstack([self.state.position, vias]), axis=0), axis=1)))
         length_m *= self.frame.metres_per_unit
@@ -843,7 +843,7 @@ class Planner:
             self.event("landed", "after RTL")
         executed = np.array(self.state.executed).reshape(-1, 2)
         items = v.waypoint_mission(self.mission_points(executed),
-                                   self.scenario.vehicle["acceptance_m"])
+                                   self.scenario.vehicle.acceptance_m)
         write_plan(self.options.out / f"agent-{self.options.agent}.plan", items,
                    v.autopilot.mav_autopilot,
                    home=v.telemetry.home)

@@ -33,7 +33,7 @@ def simulate(
 ) -> RunRecord:
     """Run the scenario offline with `method` (default: the scenario's); with `rerun`,
     record it as a run's processes would (`planner.recording.rerun_log.FleetRecorder`)."""
-    method = method or s.scenario["method"]
+    method = method or s.scenario.method
     g = field_of(s)
     truth = g(s.test_points())
     plans = initial_plans(s)
@@ -51,14 +51,14 @@ def simulate(
         from planner.recording.rerun_log import FleetRecorder
 
         recorder = FleetRecorder(
-            rerun, name=s.scenario["name"], method=method, seed=s.scenario["seed"],
-            states=agents, truth=truth, speed_m_s=s.vehicle["speed_m_s"],
+            rerun, name=s.scenario.name, method=method, seed=s.scenario.seed,
+            states=agents, truth=truth, speed_m_s=s.vehicle.speed_m_s,
             metres_per_unit=GeoFrame.from_scenario(s).metres_per_unit,
             field=g)
-    noise_sd = s.vehicle["sensor_noise"]
+    noise_sd = s.vehicle.sensor_noise
     # One stream per agent, drawn in step order: every method sees the same noise at
     # its k-th reading, so methods are compared on the same sensor.
-    noise = [np.random.default_rng([s.scenario["seed"], i + 1, 5]) for i in range(n_agents)]
+    noise = [np.random.default_rng([s.scenario.seed, i + 1, 5]) for i in range(n_agents)]
     paths: list[list[np.ndarray]] = [[a.position.copy()] for a in agents]
     inbox: list = []
     for t in range(n_trn):
@@ -83,7 +83,7 @@ def simulate(
     cfg = agents[0].config
     flown = [np.array(p) for p in paths]
     mpu = GeoFrame.from_scenario(s).metres_per_unit
-    exp = [exposure.polyline(g, p, cfg.threshold, mpu, s.vehicle["speed_m_s"]) for p in flown]
+    exp = [exposure.polyline(g, p, cfg.threshold, mpu, s.vehicle.speed_m_s) for p in flown]
     records = [
         AgentRecord(
             agent=a.config.agent, initial_plan=plans[i], executed=np.array(a.executed),
@@ -102,7 +102,7 @@ def simulate(
     if recorder:
         recorder.close([r.extra for r in records])
     return RunRecord(
-        method=method, seed=s.scenario["seed"], threshold=cfg.threshold, extent=cfg.extent,
+        method=method, seed=s.scenario.seed, threshold=cfg.threshold, extent=cfg.extent,
         grid_shape=cfg.grid_shape, truth=truth, agents=records,
         states=agents if keep_states else None, scored=cfg.scored,
     )

@@ -49,7 +49,7 @@ def sim_target(args, s, method: str) -> RerunTarget | None:
         if args.rerun_connect:
             raise GphtError("--rerun-connect needs --rerun PATH (the files are always written)")
         return None
-    run_id = f"{s.scenario['name']}-{method}-seed{s.scenario['seed']}-" + time.strftime(
+    run_id = f"{s.scenario.name}-{method}-seed{s.scenario.seed}-" + time.strftime(
         "%Y%m%d-%H%M%S")
     return RerunTarget(Path(args.rerun), run_id, args.rerun_connect)
 

@@ -27,6 +27,7 @@ import shapely
 from shapely.geometry.base import BaseGeometry
 
 from planner.scenario.grid import Grid
+from planner.scenario.schema import AreaSpec
 from vehicle_io.geodesy import GeoFrame
 
 LatLon = tuple[float, float]
@@ -130,16 +131,17 @@ def draw_inside(area: Area, n: int, draw: Callable[[int], np.ndarray]) -> np.nda
     return np.concatenate(kept)[:n]
 
 
-def from_table(table: dict[str, Any] | None, base_dir: Path | None,
+def from_table(table: AreaSpec | None, base_dir: Path | None,
                alt0: float) -> tuple[Area, GeoFrame] | None:
     """The area a validated `[area]` table describes and the frame it sets (origin at
     the south-west corner, domain [0, W] x [0, H] metres), or None without a table."""
     if table is None:
         return None
-    p = Path(table["file"])
+    assert table.file is not None  # the loader requires it
+    p = Path(table.file)
     if base_dir is not None and not p.is_absolute():
         p = base_dir / p
-    return build(read(p), table["nofly"], alt0)
+    return build(read(p), table.nofly, alt0)
 
 
 # --- reading files -------------------------------------------------------------------

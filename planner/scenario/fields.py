@@ -2,19 +2,24 @@
 
 Every field is a callable taking points of shape (..., 2) in domain units and returning
 values of shape (...). Select one by name and parameters with `make_field(spec)`, where
-`spec` is the `[field]` table of a scenario file. Kind `family` is one field of a
-family of random fields (`planner.scenario.families`), drawn again from its name and index.
+`spec` is the `[field]` table of a scenario (`planner.scenario.schema.FieldSpec`). Kind
+`family` is one field of a family of random fields (`planner.scenario.families`), drawn
+again from its name and index.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    # The schema names FIELD_KINDS (below), so it is imported for the types alone.
+    from planner.scenario.schema import FieldSpec
 
 Field = Callable[[np.ndarray], np.ndarray]
 FIELD_KINDS = ("paper", "sources", "grid", "family")
@@ -72,25 +77,27 @@ class GridField:
 
 
 def make_field(
-    spec: Mapping[str, Any],
+    spec: FieldSpec,
     x_range: tuple[float, float] = (0.0, 1.0),
     y_range: tuple[float, float] = (0.0, 1.0),
     base_dir: Path | None = None,
 ) -> Field:
     """Build the field a scenario's `[field]` table describes (validated by the loader)."""
-    kind = spec["kind"]
+    kind = spec.kind
     if kind == "paper":
         return paper
     if kind == "sources":
-        srcs = spec["sources"]
+        assert spec.sources is not None  # the loader requires them for this kind
+        srcs = spec.sources
         return Sources(
-            centers=np.array([[s["x"], s["y"]] for s in srcs], dtype=float),
-            strengths=np.array([s["strength"] for s in srcs], dtype=float),
-            widths=np.array([s["width"] for s in srcs], dtype=float),
-            background=float(spec.get("background", 0.0)),
+            centers=np.array([[s.x, s.y] for s in srcs], dtype=float),
+            strengths=np.array([s.strength for s in srcs], dtype=float),
+            widths=np.array([s.width for s in srcs], dtype=float),
+            background=float(spec.background),
         )
     if kind == "grid":
-        path = Path(spec["path"])
+        assert spec.path is not None  # the loader requires it for this kind
+        path = Path(spec.path)
         if base_dir is not None and not path.is_absolute():
             path = base_dir / path
         values = np.load(path)
@@ -98,6 +105,6 @@ def make_field(
     if kind == "family":
         from planner.scenario.families import generate
 
-        return generate(spec["family"], spec["index"], x_range, y_range,
-                        spec["family_seed"]).field
+        assert spec.family is not None  # the loader requires it for this kind
+        return generate(spec.family, spec.index, x_range, y_range, spec.family_seed).field
     raise ValueError(f"unknown field kind {kind!r}")
