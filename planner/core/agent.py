@@ -27,7 +27,7 @@ from planner.core import hotspots, nofly
 from planner.core.gp import IncrementalGP
 from planner.core.methods import method_of
 from planner.core.sharing import Measurement, PeerMessage, average, grid_interpolator, in_range
-from planner.scenario import Scenario, default
+from planner.scenario import GP, Hotspots, Scenario
 from planner.scenario.grid import Extent
 
 
@@ -53,15 +53,17 @@ class AgentConfig:
     max_tries: int
     sharing: str
     R_c: float
-    # `safe`: the unsafe set is mu + kappa sigma > threshold
-    kappa: float = default("hotspots", "kappa")
+    # `safe`: the unsafe set is mu + kappa sigma > threshold. Defaults: the schema's.
+    kappa: float = Hotspots.kappa
     # Learned hyperparameters (planner.core.learn): "none" keeps alpha, beta, noise fixed.
-    learn: str = "none"
-    refit_every: int = 20
-    restarts: int = 4
-    alpha_bounds: tuple[float, float] = (0.01, 100.0)
+    learn: str = GP.learn
+    refit_every: int = GP.refit_every
+    restarts: int = GP.restarts
+    alpha_bounds: tuple[float, float] = GP.alpha_bounds
+    # what the loader derives for the unit square: the schema's default is [0.01, 1]
+    # of the domain's side
     beta_bounds: tuple[float, float] = (0.01, 1.0)
-    noise_bounds: tuple[float, float] = (1e-6, 10.0)
+    noise_bounds: tuple[float, float] = GP.noise_bounds
     # A survey area (planner.scenario.area): `forbidden`, the planning mask (an image,
     # rows = y: off the area or in a no-fly zone, grown by a margin; planner.core.nofly),
     # and `scored`, the test-grid nodes (flat) that RMSE and the hot-region map count.
