@@ -143,9 +143,9 @@ def validate(raw: dict[str, Any], path: Path | None = None) -> Scenario:
         if not isinstance(raw[name], dict):
             raise ScenarioError(f"{name}: expected a table")
     tables: dict[str, Any] = {attr: read_table(spec, name, raw.get(name, {}))
-              for name, (attr, spec) in TABLES.items()}
+                              for name, (attr, spec) in TABLES.items()}
     if "area" not in raw:
-        tables["area_spec"] = None
+        tables["area_spec"] = None  # no [area], no survey area
     s = Scenario(**tables, path=path, raw=raw)
     if s.area_spec is not None:
         s = _area(s)
@@ -229,11 +229,12 @@ def _area(s: Scenario) -> Scenario:
         raise ScenarioError(f"area.cell_m: {a.cell_m:g} m gives a {nx} x {ny} test grid "
                             f"over {width:.0f} x {height:.0f} m (need 2 to {MAX_GRID_SIDE} "
                             "nodes a side)")
+    # Lengths whose defaults are written for the unit square, scaled unless given.
     scaled = {}
     for name, (attr, _) in TABLES.items():
         table = getattr(s, attr)
         lengths = {k: getattr(table, k) * side for k in unit_lengths(table)
-                   if k not in raw.get(name, {})} if table is not None else {}
+                   if k not in raw.get(name, {})}
         if lengths:
             scaled[attr] = replace(table, **lengths)
     return replace(
