@@ -27,7 +27,7 @@ from planner.core import hotspots, nofly
 from planner.core.gp import IncrementalGP
 from planner.core.methods import method_of
 from planner.core.sharing import Measurement, PeerMessage, average, grid_interpolator, in_range
-from planner.scenario import Scenario, default
+from planner.scenario import GP, Hotspots, Scenario
 from planner.scenario.grid import Extent
 
 
@@ -53,15 +53,17 @@ class AgentConfig:
     max_tries: int
     sharing: str
     R_c: float
-    # `safe`: the unsafe set is mu + kappa sigma > threshold
-    kappa: float = default("hotspots", "kappa")
+    # `safe`: the unsafe set is mu + kappa sigma > threshold. Defaults: the schema's.
+    kappa: float = Hotspots.kappa
     # Learned hyperparameters (planner.core.learn): "none" keeps alpha, beta, noise fixed.
-    learn: str = "none"
-    refit_every: int = 20
-    restarts: int = 4
-    alpha_bounds: tuple[float, float] = (0.01, 100.0)
+    learn: str = GP.learn
+    refit_every: int = GP.refit_every
+    restarts: int = GP.restarts
+    alpha_bounds: tuple[float, float] = GP.alpha_bounds
+    # what the loader derives for the unit square: the schema's default is [0.01, 1]
+    # of the domain's side
     beta_bounds: tuple[float, float] = (0.01, 1.0)
-    noise_bounds: tuple[float, float] = (1e-6, 10.0)
+    noise_bounds: tuple[float, float] = GP.noise_bounds
     # A survey area (planner.scenario.area): `forbidden`, the planning mask (an image,
     # rows = y: off the area or in a no-fly zone, grown by a margin; planner.core.nofly),
     # and `scored`, the test-grid nodes (flat) that RMSE and the hot-region map count.
@@ -72,25 +74,25 @@ class AgentConfig:
     @classmethod
     def from_scenario(cls, s: Scenario, agent: int, method: str | None = None) -> AgentConfig:
         grid = s.grid
-        area = getattr(s, "area", None)
+        area = s.area
         outside = None if area is None else area.forbidden_mask(grid)
         # Planning keeps off every cell a zone touches, however small the zone (the
         # nodes within half a cell's diagonal of one), and as far again as a vehicle
         # overshoots a turn, v^2 / 2a (a survey area's domain is in metres).
-        v = s.vehicle
+        v, gp, h = s.vehicle, s.gp, s.hotspots
         touched = None if area is None else area.forbidden_mask(
             grid, margin_m=0.5 * float(np.hypot(*grid.spacing))
-            + v["speed_m_s"] ** 2 / (2.0 * v["accel_m_s2"]))
+            + v.speed_m_s ** 2 / (2.0 * v.accel_m_s2))
+        assert gp.beta_bounds is not None  # the loader fills it in
         return cls(
-            agent=agent, method=method or s.scenario["method"], seed=s.scenario["seed"],
+            agent=agent, method=method or s.scenario.method, seed=s.scenario.seed,
             test_points=grid.points(), grid_shape=grid.shape, extent=grid.extent,
-            alpha=s.gp["alpha"], beta=s.gp["beta"], noise=s.gp["noise"],
-            threshold=s.hotspots["threshold"], r_min=s.hotspots["r_min"],
-            r_max=s.hotspots["r_max"], sensitivity=s.hotspots["sensitivity"],
-            max_tries=s.hotspots["max_tries"], sharing=s.sharing["mode"], R_c=s.sharing["R_c"],
-            kappa=s.hotspots["kappa"], learn=s.gp["learn"], refit_every=s.gp["refit_every"],
-            restarts=s.gp["restarts"], alpha_bounds=s.gp["alpha_bounds"],
-            beta_bounds=s.gp["beta_bounds"], noise_bounds=s.gp["noise_bounds"],
+            alpha=gp.alpha, beta=gp.beta, noise=gp.noise,
+            threshold=h.threshold, r_min=h.r_min, r_max=h.r_max, sensitivity=h.sensitivity,
+            max_tries=h.max_tries, sharing=s.sharing.mode, R_c=s.sharing.R_c,
+            kappa=h.kappa, learn=gp.learn, refit_every=gp.refit_every,
+            restarts=gp.restarts, alpha_bounds=gp.alpha_bounds,
+            beta_bounds=gp.beta_bounds, noise_bounds=gp.noise_bounds,
             forbidden=None if touched is None else nofly.forbidden_cells(touched),
             scored=None if outside is None else ~outside.ravel(),
         )

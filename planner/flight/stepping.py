@@ -39,7 +39,7 @@ class Stepping:
             self.save_plan("reached out of order")
         self.tagger.use(tag)
         value = tag.value
-        if not plausible(value, self.scenario.field["bounds"]):
+        if not plausible(value, self.scenario.field.bounds):
             self.event("bad-reading", f"reading {value} at measurement {st.step} "
                                       "kept out of the GP")
             value = math.nan

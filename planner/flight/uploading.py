@@ -71,7 +71,7 @@ class Uploading:
     def mission_points(self, plan: np.ndarray) -> list[tuple[float, float, float]]:
         """The plan as (lat, lon, rel_alt) inside the operating area (see `bounded`)."""
         pts = bounded(plan, self.config.lo, self.config.hi)
-        alt = min(self.altitude, self.scenario.world["max_altitude_m"])
+        alt = min(self.altitude, self.scenario.world.max_altitude_m)
         return self.frame.waypoints(pts, alt)
 
     def upload(self, reason: str, since: float | None = None, keep: int = 0) -> None:
@@ -90,7 +90,7 @@ class Uploading:
         assert v is not None
         # The route's via-points (method `safe`) come first; they are flown, not measured:
         # a reached via-point is not in the plan, so `on_reached` passes it by.
-        window = self.scenario.vehicle["mission_window"]
+        window = self.scenario.vehicle.mission_window
         points, measured = mission(self.state, limit=window or None)
         lead = self.lead_in(points)
         points = np.vstack([lead, points])
@@ -108,7 +108,7 @@ class Uploading:
                                        measured[:board.count - keep]])
             first = keep
         items = v.waypoint_mission(self.mission_points(points),
-                                   self.scenario.vehicle["acceptance_m"])
+                                   self.scenario.vehicle.acceptance_m)
         how = "full"
         started_ms = v.telemetry.time_boot_ms or 0
         record = lambda outcome, latency=None: self.store.add_upload(  # noqa: E731
