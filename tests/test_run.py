@@ -184,6 +184,9 @@ def test_ctrl_c_stops_every_process_and_leaves_a_readable_folder(parity_config, 
 
     out = tmp_path / "run"
     kids: list[int] = []
+    # A long plan: the run is interrupted after 2 measurements, and 25 points at speedup
+    # 20 were seen to finish first on a loaded machine.
+    parity_config.write_text(parity_config.read_text().replace("n_trn = 25", "n_trn = 200"))
     p = subprocess.Popen([*GPHT, "run", "--config", str(parity_config), "--speedup", "20",
                           "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                          text=True)

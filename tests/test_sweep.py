@@ -180,13 +180,15 @@ def test_unreachable_scheduler_is_one_line_and_a_failure(mid_config, tmp_path):
 
 
 def test_interrupted_sweep_resumes_where_it_stopped(mid_config, tmp_path):
+    # 16 jobs, interrupted after 2: on a loaded machine, the 4 left of 6 were seen to
+    # finish before the interrupt landed.
     full = tmp_path / "full"
-    r = _gpht("compare", "--config", mid_config, "--seeds", 3, "--out", full, "--jobs", 1)
+    r = _gpht("compare", "--config", mid_config, "--seeds", 8, "--out", full, "--jobs", 1)
     assert r.returncode == 0, r.stderr
 
     out = tmp_path / "resumed"
     jobs = out / "jobs"
-    p = subprocess.Popen([*GPHT, "compare", "--config", str(mid_config), "--seeds", "3",
+    p = subprocess.Popen([*GPHT, "compare", "--config", str(mid_config), "--seeds", "8",
                           "--out", str(out), "--jobs", "1"], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     try:
@@ -198,16 +200,16 @@ def test_interrupted_sweep_resumes_where_it_stopped(mid_config, tmp_path):
         _stop(p)
     assert p.returncode == 130 and "interrupted" in stderr
     kept = {f.name: f.stat().st_mtime_ns for f in jobs.glob("*.pkl")}
-    assert 2 <= len(kept) < 6 and not list(jobs.glob("*.tmp"))
+    assert 2 <= len(kept) < 16 and not list(jobs.glob("*.tmp"))
     assert not (out / "summary.json").exists()
 
     # A damaged file is run again; the files already there are not.
     damaged = sorted(kept)[0]
     (jobs / damaged).write_bytes(b"not a pickle")
-    r = _gpht("compare", "--config", mid_config, "--seeds", 3, "--out", out, "--jobs", 2)
+    r = _gpht("compare", "--config", mid_config, "--seeds", 8, "--out", out, "--jobs", 2)
     assert r.returncode == 0, r.stderr
     now = {f.name: f.stat().st_mtime_ns for f in jobs.glob("*.pkl")}
-    assert len(now) == 6
+    assert len(now) == 16
     assert all(now[n] == t for n, t in kept.items() if n != damaged)
     assert now[damaged] != kept[damaged]
     assert _summary(out) == _summary(full)
