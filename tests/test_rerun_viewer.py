@@ -127,6 +127,11 @@ def test_default_run_in_the_real_viewer_at_its_last_step(default_run, tmp_path):
         assert m.mean() > 0.5, f"agent {i}: overlays cover the estimate"
         corr = np.corrcoef(est.mean(axis=2)[m], truth.mean(axis=2)[m])[0, 1]
         assert corr > 0.8, f"agent {i}: estimate unlike the truth ({corr:.2f}): not the last step?"
+        # Same colormap and range: where the values agree the colours do too (median RGB
+        # difference 2 of 765 here). A viewer that drew a merged chunk of 100 estimate
+        # images with its classes' colours squeezed (class k as 0.74 k) gave 41-88.
+        colour = float(np.median(np.abs(est - truth).sum(axis=-1)[m]))
+        assert colour < 20, f"agent {i}: estimate coloured unlike the truth ({colour:.0f})"
         sigma = _square(img, cells[f"{i} sigma"], side).astype(float)
         assert sigma.std() > 15, f"agent {i}: no sigma"
     for q, name in enumerate(plots):

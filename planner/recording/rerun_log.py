@@ -180,11 +180,19 @@ def rerun_exe() -> str | None:
     return shutil.which("rerun")
 
 
+COMPACT_MAX_SIZE = "256KiB"  # the largest merged chunk (see `compact`)
+
+
 def compact(path: Path) -> None:
     """Rewrite a closed .rrd with its chunks merged (`rerun rrd optimize`), in place and
     atomically. A planner flushes after every step, so that a killed one leaves every step
     it stored, and each flush cuts one chunk per entity, each with its schema: about
-    three times the size of the merged file. If that fails the file stays as written."""
+    three times the size of the merged file. If that fails the file stays as written.
+
+    Chunks stay under COMPACT_MAX_SIZE: the viewer (0.46) draws a segmentation image from
+    a chunk of 100 estimate images (2 MB) with the wrong class colours (class k as about
+    0.74 k, checked against the annotation context in the file), and from chunks of
+    12 images right."""
     import warnings
 
     path = Path(path)
@@ -193,8 +201,8 @@ def compact(path: Path) -> None:
     try:
         if exe is None:
             raise OSError("no rerun executable")
-        subprocess.run([exe, "rrd", "optimize", str(path), "-o", str(part)], check=True,
-                       capture_output=True, timeout=120)
+        subprocess.run([exe, "rrd", "optimize", "--max-size", COMPACT_MAX_SIZE, str(path),
+                        "-o", str(part)], check=True, capture_output=True, timeout=120)
         os.replace(part, path)
     except (OSError, subprocess.SubprocessError) as exc:
         part.unlink(missing_ok=True)
