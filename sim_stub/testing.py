@@ -18,6 +18,15 @@ from vehicle_io.ports import free_udp_ports
 REPO = Path(__file__).resolve().parent.parent
 
 
+def ctrl_c_able() -> None:
+    """`preexec_fn` for a child a test interrupts with SIGINT: the default disposition,
+    unblocked, as a shell gives a command. A child inherits an ignored or blocked SIGINT
+    from the test process, and in the full suite an xdist worker was seen passing one on
+    (the child then ran to its end through the interrupt)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
 def free_udp_base(n: int) -> int:
     """A base port with n consecutive free UDP ports on 127.0.0.1."""
     return free_udp_ports(n, consecutive=True)[0]

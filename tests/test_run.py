@@ -14,7 +14,7 @@ import pytest
 
 from planner.flight.simulate import simulate
 from planner.scenario import load
-from sim_stub.testing import StubProcess, free_udp_base
+from sim_stub.testing import StubProcess, ctrl_c_able, free_udp_base
 from vehicle_io.missionfiles import read_plan
 
 pytestmark = pytest.mark.flight
@@ -189,7 +189,7 @@ def test_ctrl_c_stops_every_process_and_leaves_a_readable_folder(parity_config, 
     parity_config.write_text(parity_config.read_text().replace("n_trn = 25", "n_trn = 200"))
     p = subprocess.Popen([*GPHT, "run", "--config", str(parity_config), "--speedup", "20",
                           "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                         text=True)
+                         text=True, preexec_fn=ctrl_c_able)
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:

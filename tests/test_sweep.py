@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from planner.flight.processes import child_env
+from sim_stub.testing import ctrl_c_able
 
 pytestmark = pytest.mark.flight
 
@@ -190,7 +191,7 @@ def test_interrupted_sweep_resumes_where_it_stopped(mid_config, tmp_path):
     jobs = out / "jobs"
     p = subprocess.Popen([*GPHT, "compare", "--config", str(mid_config), "--seeds", "8",
                           "--out", str(out), "--jobs", "1"], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
+                         stderr=subprocess.PIPE, text=True, preexec_fn=ctrl_c_able)
     try:
         _wait(lambda: jobs.exists() and len(list(jobs.glob("*.pkl"))) >= 2, 180,
               "two job files")
