@@ -32,6 +32,7 @@ from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.plugins.mavlink_direct import MavlinkMessage
 from mavsdk.plugins.mission_raw import MissionItem
 from test_stub_clients import ask_for_streams
 
@@ -72,6 +73,7 @@ acceptance_m = 1.0
 """
 
 WAYPOINT, FRAME_GLOBAL, FRAME_RELATIVE = 16, 0, 3
+REQUEST_MESSAGE, HOME_POSITION = 512, 242
 MISSION_ACCEPTED = 0
 
 
@@ -110,6 +112,14 @@ def mission(frame: GeoFrame, plan: np.ndarray, alt: float, acceptance: float,
     return items
 
 
+def request(message_id: int) -> MavlinkMessage:
+    """MAV_CMD_REQUEST_MESSAGE for `message_id`, to the autopilot (1, 1)."""
+    fields = {"target_system": 1, "target_component": 1, "command": REQUEST_MESSAGE,
+              "confirmation": 0, "param1": message_id, "param2": 0, "param3": 0,
+              "param4": 0, "param5": 0, "param6": 0, "param7": 0}
+    return MavlinkMessage("COMMAND_LONG", 0, 0, 1, 1, json.dumps(fields))
+
+
 async def wait_armable(tel: TelemetryAsync) -> None:
     async for h in tel.subscribe_health():
         if h.is_global_position_ok and h.is_home_position_ok and h.is_armable:
@@ -144,24 +154,32 @@ async def fly_mavsdk(s: Scenario, port: int, personality: str) -> Flight:
     system = await m.first_autopilot(timeout_s=10)
     assert system is not None
     async with m:
-        tel, mr = TelemetryAsync(system), MissionRawAsync(system)
+        mr = MissionRawAsync(system)
         direct = MavlinkDirectAsync(system)
         # One subscription to every message keeps the wire order: the stub sends the
         # position and the reading, then MISSION_ITEM_REACHED, and each upload's
         # MISSION_ACK tells which mission a later REACHED belongs to.
         inbox: asyncio.Queue = asyncio.Queue()
+        home_seen: asyncio.Future = asyncio.get_running_loop().create_future()
 
         async def read() -> None:
             async for msg in direct.subscribe_message(""):
+                if msg.message_name == "HOME_POSITION" and not home_seen.done():
+                    home_seen.set_result(json.loads(msg.fields_json))
                 await inbox.put(msg)
 
         reader = asyncio.create_task(read())
         try:
             home = None
             if personality == "ardupilot":
-                async for h in tel.subscribe_home():
-                    home = (h.latitude_deg, h.longitude_deg, h.absolute_altitude_m)
-                    break
+                # ArduPilot announces home once, when it is set, which may be before this
+                # client listened (`subscribe_home` then waits forever): ask, as a ground
+                # station does, until it answers.
+                while not home_seen.done():
+                    await direct.send_command(request(HOME_POSITION))
+                    await asyncio.wait([home_seen], timeout=1.0)
+                h = home_seen.result()
+                home = (h["latitude"] / 1e7, h["longitude"] / 1e7, h["altitude"] / 1e3)
             await take_off(system, personality, alt)
 
             async def upload() -> None:
