@@ -55,3 +55,24 @@ def test_a_sampled_trajectory_matches_the_straight_leg():
 def test_degenerate_inputs():
     assert exposure.polyline(step_field, np.zeros((1, 2)), 1.0, 1.0, 1.0) == exposure.Exposure()
     assert exposure.trajectory(step_field, [0.0], [0.9], [0.0], 1.0, 1.0).distance == 0.0
+
+
+def test_a_domain_in_metres_is_sampled_as_finely_as_the_unit_square():
+    # The same flight, on the unit square (1 unit = 400 m) and on a 400 x 300 m survey
+    # area (1 unit = 1 m): the same pieces, so the same figures from as many readings of g.
+    asked: list[int] = []
+
+    def counted(scale: float):
+        def g(p):
+            asked.append(np.asarray(p).shape[0])
+            return step_field(np.asarray(p) / scale)
+        return g
+
+    legs = np.array([[0.1, 0.1], [0.9, 0.6], [0.2, 0.7]])
+    unit = exposure.polyline(counted(1.0), legs, 1.0, 400.0, 10.0,
+                             exposure.leg_step((0.0, 1.0, 0.0, 0.75)))
+    metres = exposure.polyline(counted(400.0), legs * 400.0, 1.0, 1.0, 10.0,
+                               exposure.leg_step((0.0, 400.0, 0.0, 300.0)))
+    assert asked[0] == asked[1] < 2000
+    for a, b in zip(unit.as_dict().values(), metres.as_dict().values(), strict=True):
+        assert a == pytest.approx(b, rel=1e-9)

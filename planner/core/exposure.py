@@ -12,7 +12,8 @@ by a planner.
 
 * `polyline(g, points, threshold, metres_per_unit, speed_m_s)`: straight legs flown at
   constant speed, as the offline simulation assumes; each leg is split into pieces of
-  at most `step` domain units and g is read at their midpoints.
+  at most `step` domain units (`leg_step`: a 500th of the domain's longer side) and g
+  is read at their midpoints.
 * `trajectory(g, t, x, y, threshold, metres_per_unit)`: a sampled trajectory (the
   stub's truth log), integrated by the trapezoid rule over its own time stamps.
 """
@@ -25,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 Field = Callable[[np.ndarray], np.ndarray]
-STEP = 0.002  # domain units; a fiftieth of the paper's length scale
+STEP = 0.002  # of the domain's longer side; on the unit square a fiftieth of the paper's beta
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,13 @@ class Exposure:
     def as_dict(self) -> dict[str, float]:
         return {"path_exposure": self.path_exposure, "time_above_s": self.time_above_s,
                 "distance": self.distance}
+
+
+def leg_step(extent: tuple[float, float, float, float]) -> float:
+    """The longest piece `polyline` integrates over, in domain units: STEP of the longer
+    side, so that a domain in metres (a survey area) is sampled as finely as the unit
+    square and not 500 times finer."""
+    return STEP * max(extent[1] - extent[0], extent[3] - extent[2])
 
 
 def polyline(

@@ -83,7 +83,9 @@ def simulate(
     cfg = agents[0].config
     flown = [np.array(p) for p in paths]
     mpu = GeoFrame.from_scenario(s).metres_per_unit
-    exp = [exposure.polyline(g, p, cfg.threshold, mpu, s.vehicle.speed_m_s) for p in flown]
+    step_len = exposure.leg_step(cfg.extent)
+    exp = [exposure.polyline(g, p, cfg.threshold, mpu, s.vehicle.speed_m_s, step_len)
+           for p in flown]
     records = [
         AgentRecord(
             agent=a.config.agent, initial_plan=plans[i], executed=np.array(a.executed),

@@ -861,6 +861,7 @@ class FleetRecorder:
         self._field = field
         self._exposure = exposure
         self._mpu, self._speed = metres_per_unit, speed_m_s
+        self._step = exposure.leg_step(cfg.extent)
         self._seconds_per_unit = metres_per_unit / speed_m_s
         self._clock = np.zeros(len(states))
         self._last = [np.asarray(a.position, float) for a in states]
@@ -885,7 +886,8 @@ class FleetRecorder:
                    "inside_intensity": self._intensity[i]}
         if self._field is not None and leg is not None:
             self._path_exposure[i] += self._exposure.polyline(
-                self._field, leg, self._threshold, self._mpu, self._speed).path_exposure
+                self._field, leg, self._threshold, self._mpu, self._speed,
+                self._step).path_exposure
             metrics["path_exposure"] = self._path_exposure[i]
         self.agents[i].log_step(state, result, sim_time=self._clock[i], metrics=metrics)
         self._rmse[i] = rmse
