@@ -1,6 +1,6 @@
 """Readings geotagged by vehicle time survive a link that reorders, loses and repeats.
 
-A 30-point mission is flown by `gpht run` twice, on a clean link and through the stub's
+A 30-point mission is flown by `gpht run` twice at once, on a clean link and through the stub's
 reordering link (delay jitter 0-80 ms, 15% loss and 5% duplicates each way; the sensor
 streams at 5 Hz besides the reading at each reached waypoint). Through the bad link the
 vehicle re-flies fewer than 3 points, and the mission takes at most 1.5x the time it
@@ -10,11 +10,14 @@ takes on the clean link (both in simulated seconds, from the stub's own record).
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from sim_stub.testing import ctrl_c_able
 
 # Its figure (points re-flown through a lossy, reordering link) moves with the machine's
 # load: it runs alone, after the parallel tiers.
@@ -39,13 +42,34 @@ sensor_rate_hz = 5.0
 """
 
 
-def flight(cfg: Path, out: Path, *faults: object) -> tuple[int, float, dict]:
-    """(reached events the stub sent, mission seconds, summary)."""
-    r = subprocess.run([sys.executable, "-m", "planner.cli", "run", "--config", str(cfg),
-                        "--speedup", "5", "--out", str(out), "--rerun", "off",
-                        *map(str, faults)], capture_output=True, text=True, timeout=400,
-                       cwd=REPO)
-    assert r.returncode == 0, r.stdout + r.stderr
+def start(cfg: Path, out: Path, *faults: object) -> subprocess.Popen:
+    """`gpht run` of `cfg` into `out`, through the stub's link faults."""
+    return subprocess.Popen([sys.executable, "-m", "planner.cli", "run", "--config", str(cfg),
+                             "--speedup", "5", "--out", str(out), "--rerun", "off",
+                             *map(str, faults)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, cwd=REPO,
+                            preexec_fn=ctrl_c_able)
+
+
+def stop(p: subprocess.Popen) -> None:
+    """Interrupt `p` if it still runs: `gpht run` then stops every process it started."""
+    if p.poll() is None:
+        p.send_signal(signal.SIGINT)
+        try:
+            p.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.communicate()
+
+
+def finish(p: subprocess.Popen, out: Path) -> tuple[int, float, dict]:
+    """(reached events the stub sent, mission seconds, summary) once `p` has ended."""
+    try:
+        output, _ = p.communicate(timeout=400)
+    except subprocess.TimeoutExpired:
+        stop(p)
+        pytest.fail("gpht run did not finish")
+    assert p.returncode == 0, output
     reached = [json.loads(ln) for ln in (out / "truth.jsonl").read_text().splitlines()
                if '"reached"' in ln]
     summary = json.loads((out / "summary.json").read_text())
@@ -56,10 +80,17 @@ def flight(cfg: Path, out: Path, *faults: object) -> tuple[int, float, dict]:
 def test_reordering_lossy_duplicating_link_refies_few_points(tmp_path):
     cfg = tmp_path / "reorder.toml"
     cfg.write_text(SCENARIO)
-    clean_reached, clean_time, clean = flight(cfg, tmp_path / "clean")
+    # Both flights at once: each waits on its vehicle most of the time (about 0.3 of a
+    # core between them), so neither loads the other's planner.
+    clean_run = start(cfg, tmp_path / "clean")
+    bad_run = start(cfg, tmp_path / "bad", "--jitter", 80, "--loss", 0.15, "--duplicate", 0.05)
+    try:
+        clean_reached, clean_time, clean = finish(clean_run, tmp_path / "clean")
+        reached, mission_time, bad = finish(bad_run, tmp_path / "bad")
+    finally:
+        for p in (clean_run, bad_run):
+            stop(p)
     assert clean["agents"][0]["measurements"] == 30
-    reached, mission_time, bad = flight(cfg, tmp_path / "bad", "--jitter", 80, "--loss", 0.15,
-                                        "--duplicate", 0.05)
     assert bad["agents"][0]["measurements"] == 30
     # Each measurement point is reached once; each re-flight is one more reached event.
     # (Reached events of the clean link count the same points: the flight is the same.)
