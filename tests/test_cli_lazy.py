@@ -12,8 +12,9 @@ from planner.cli import COMMANDS, build_parser
 
 pytestmark = pytest.mark.unit
 
+# planner.recording.rerun_log: the recorder's own module (45 ms), for runs that record.
 HEAVY = ("matplotlib", "pymavlink", "mavsdk", "rerun", "dask", "distributed",
-         "scipy", "rasterio", "shapely")
+         "scipy", "rasterio", "shapely", "planner.recording.rerun_log")
 
 PROBE = """
 import sys

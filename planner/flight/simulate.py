@@ -13,15 +13,18 @@ at the previous step, as they would over a radio during the next leg.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from planner.core import exposure, metrics
 from planner.core.agent import AgentConfig, new_agent, step
 from planner.core.record import AgentRecord, RunRecord
-from planner.recording.rerun_log import RerunTarget
 from planner.scenario import Scenario, field_of, homes, initial_plans
 from vehicle_io.geodesy import GeoFrame
+
+if TYPE_CHECKING:  # the recorder's module loads only when a run records
+    from planner.recording.rerun_log import RerunTarget
 
 
 def simulate(

@@ -43,12 +43,12 @@ def logger_from_args(args, run_id: str, config: AgentConfig, *, agents: list[int
 
 def sim_target(args, s, method: str) -> RerunTarget | None:
     """Where `gpht sim` records, from its flags; None when recording is off."""
-    from planner.recording.rerun_log import RerunTarget
-
     if str(args.rerun).lower() == "off":
         if args.rerun_connect:
             raise GphtError("--rerun-connect needs --rerun PATH (the files are always written)")
         return None
+    from planner.recording.rerun_log import RerunTarget
+
     run_id = f"{s.scenario.name}-{method}-seed{s.scenario.seed}-" + time.strftime(
         "%Y%m%d-%H%M%S")
     return RerunTarget(Path(args.rerun), run_id, args.rerun_connect)
