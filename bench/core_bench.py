@@ -180,9 +180,13 @@ def _single_threaded() -> dict[str, str]:
 
 
 def paper_experiment() -> None:
-    r = _child({"config": "missions/paper.toml", "method": "gpht"})
+    # Best of 3 fresh processes, as for the whole command below: one run on this
+    # machine has been seen anywhere from 0.7 to 1.2 s.
+    runs = [_child({"config": "missions/paper.toml", "method": "gpht"}) for _ in range(3)]
+    r = min(runs, key=lambda x: x["seconds"])
     line("paper experiment, 4 agents x 100 steps, GP-HT", f"{r['seconds']:.2f} s",
-         "in process, metrics every step; target <= 0.5 s", ok=r["seconds"] <= 0.5)
+         "in process, metrics every step, best of 3 fresh processes; target <= 0.5 s",
+         ok=r["seconds"] <= 0.5)
     line("paper experiment peak memory", f"{r['peak_mb']:.0f} MB", "target < 300 MB",
          ok=r["peak_mb"] < 300)
     from planner.flight.processes import SINGLE_THREADED
