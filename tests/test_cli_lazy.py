@@ -69,3 +69,11 @@ def test_a_command_still_gets_its_own_options(small_config):
     assert "--seeds" in r.stdout and "STATUS 0" in r.stdout
     r, _ = loaded("sim", "--config", small_config, "--bogus")
     assert "unrecognized arguments: --bogus" in r.stderr and "STATUS 2" in r.stdout
+
+
+def test_run_starts_its_vehicles_before_loading_plotting_and_gis(tmp_path):
+    # A run that stops before any vehicle starts (its scenario is missing) has loaded what
+    # starting vehicles needs and not what writing the figures and GIS files needs.
+    r, heavy = loaded("run", "--config", tmp_path / "missing.toml")
+    assert "STATUS 2" in r.stdout, r.stdout + r.stderr
+    assert not {"matplotlib", "rasterio", "shapely"} & set(heavy), heavy

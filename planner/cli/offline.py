@@ -107,7 +107,7 @@ def cmd_sim(args) -> int:
 
         pngs = figures.run_figures(rec, args.out)
         (args.out / "summary.json").write_text(json.dumps(rec.team(), indent=2))
-        # No survey area yet: every cell of the test grid is valid (mask=None).
+        # The scored nodes are the survey area's (every node without one).
         files = gis.write_gis(args.out, rec, GeoFrame.from_scenario(s), mask=rec.scored)
         Console().print(f"wrote summary.json, {len(pngs)} figures, "
                         f"{', '.join(p.name for p in files)} in {args.out}")

@@ -33,7 +33,6 @@ from planner.flight import sitl
 from planner.flight.processes import ProcessGroup, gpht_command, wait_for_line
 from planner.flight.restore import rebuild
 from planner.flight.store import Store
-from planner.recording import figures, gis
 from planner.recording.rerun_log import WorldLogger, log_scores
 from planner.scenario import Scenario, field_of, homes, initial_plans, load
 from vehicle_io.geodesy import GeoFrame
@@ -206,8 +205,12 @@ def cmd_run(args) -> int:
     team = team_summary(per_agent, latencies)
     summary = {"team": team, "agents": per_agent}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    # matplotlib, rasterio and shapely: loaded once the flights are over, not before the
+    # vehicles start (about 1 s of imports)
+    from planner.recording import figures, gis
+
     figures.run_figures(rec, out)
-    # No survey area yet: every cell of the test grid is valid (mask=None).
+    # The scored nodes are the survey area's (every node without one).
     gis_files = gis.write_gis(out, rec, GeoFrame.from_scenario(s), mask=rec.scored)
     if args.rerun == "on":
         log_scores(out / SCORES_FILE, run_id, rec, out)
