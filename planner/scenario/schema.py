@@ -154,17 +154,22 @@ class Source:
     width: float
 
 
+def _table(k: str, v: Any, keys: set[str], what: str) -> None:
+    """Item `k` of a list of tables: a table of no keys but `keys` (`what` names them)."""
+    if not isinstance(v, dict):
+        raise ScenarioError(f"{k}: expected a table {what}")
+    extra = set(v) - keys
+    if extra:
+        raise ScenarioError(f"{k}.{sorted(extra)[0]}: unknown key")
+
+
 def _sources(key: str, v: Any) -> tuple[Source, ...]:
     if not isinstance(v, list) or not v:
         raise ScenarioError(f"{key}: expected a non-empty list of {{x, y, strength, width}}")
     out = []
     for i, s in enumerate(v):
         k = f"{key}[{i}]"
-        if not isinstance(s, dict):
-            raise ScenarioError(f"{k}: expected a table {{x, y, strength, width}}")
-        extra = set(s) - {"x", "y", "strength", "width"}
-        if extra:
-            raise ScenarioError(f"{k}.{sorted(extra)[0]}: unknown key")
+        _table(k, s, {"x", "y", "strength", "width"}, "{x, y, strength, width}")
         missing = {"x", "y", "strength", "width"} - set(s)
         if missing:
             raise ScenarioError(f"{k}.{sorted(missing)[0]}: missing")
@@ -186,11 +191,7 @@ def _nofly(key: str, v: Any) -> tuple[NoFly, ...]:
     out = []
     for i, z in enumerate(v):
         k = f"{key}[{i}]"
-        if not isinstance(z, dict):
-            raise ScenarioError(f"{k}: expected a table with polygon or circle")
-        extra = set(z) - {"polygon", "circle"}
-        if extra:
-            raise ScenarioError(f"{k}.{sorted(extra)[0]}: unknown key")
+        _table(k, z, {"polygon", "circle"}, "with polygon or circle")
         if ("polygon" in z) == ("circle" in z):
             raise ScenarioError(f"{k}: needs exactly one of polygon = [[lat, lon], ...] "
                                 "or circle = [lat, lon, radius_m]")
