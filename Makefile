@@ -19,12 +19,13 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/gpht run --config missions/paper.toml
 
-# The tiers but SITL in four workers on two cores (with two, the CPUs idled 42% of the
-# time while flights waited on their vehicles; four keep them 85% busy), then alone the
-# tests whose figures move with the load (`serial`) and the SITL tests: PX4's simulator
-# runs against the clock and starves beside other work.
+# The tiers but SITL in three workers on two cores (with two, the CPUs idled 42% of the
+# time while flights waited on their vehicles; three keep them 75% busy; four, 85%, made
+# two timing-bound stub tests miss in one of three runs), then alone the tests whose
+# figures move with the load (`serial`) and the SITL tests: PX4's simulator runs against
+# the clock and starves beside other work.
 test: lint viewer-deps
-	$(BIN)/pytest -q -n 4 --dist loadgroup -m "not sitl and not serial"
+	$(BIN)/pytest -q -n 3 --dist loadgroup -m "not sitl and not serial"
 	$(BIN)/pytest -q -m "sitl or serial"
 
 # Only the SITL tests, and a missing SITL fails them (docs/sitl.md says how to build it).
