@@ -55,9 +55,11 @@ def test_run_agrees_with_the_offline_sim(parity_config, tmp_path, personality, m
     parity_config.write_text(parity_config.read_text().replace(
         'name = "parity"', f'name = "parity"\nmethod = "{method}"'))
     out = tmp_path / "run"
-    # At speedup 100 a vehicle flies a metre per wall millisecond, so a decision a few
-    # ms late already passes points unreported; 50 runs as fast here and agrees 5/5.
-    r = gpht("run", "--config", parity_config, "--speedup", 50, "--out", out,
+    # A decision that comes late lets the vehicle pass points unreported, and the flight
+    # then parts from the sim. At speedup 50, with the CPUs loaded (three busy loops on
+    # two cores, or CI), uploads took up to 360 ms wall, i.e. 18 s of flight, and `safe`
+    # missed the 10% in 2 of 5 runs; at 25 it stayed within 3.5% in 3 of 3.
+    r = gpht("run", "--config", parity_config, "--speedup", 25, "--out", out,
              "--personality", personality)
     assert r.returncode == 0, r.stdout + r.stderr
     summary = json.loads((out / "summary.json").read_text())
