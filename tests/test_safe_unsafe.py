@@ -49,6 +49,23 @@ def test_nearest_safe_moves_only_unsafe_points_to_the_closest_safe_cell():
     assert m.failed == 0
 
 
+def test_with_slack_a_point_goes_to_the_most_uncertain_safe_cell_near_the_edge():
+    U = np.zeros((11, 11), dtype=bool)
+    U[3:8, 2:9] = True
+    pts = np.array([[0.5, 0.35], [0.9, 0.9]])
+    var = np.zeros((11, 11))
+    var[2, 6] = 0.5   # beside the nearest cell (0.5, 0.2), within 0.1 of it
+    var[0, 5] = 0.9   # more uncertain, but 0.35 away: beyond the slack
+    m = safe.nearest_safe(pts, U, EXTENT, var, slack=0.1)
+    np.testing.assert_allclose(m.points, [[0.6, 0.2], [0.9, 0.9]])
+    np.testing.assert_array_equal(m.moved, [True, False])
+    # No slack, or equal variances: the nearest cell, as without `var`.
+    nearest = safe.nearest_safe(pts, U, EXTENT).points
+    np.testing.assert_allclose(safe.nearest_safe(pts, U, EXTENT, var, 0.0).points, nearest)
+    np.testing.assert_allclose(
+        safe.nearest_safe(pts, U, EXTENT, np.ones((11, 11)), 0.1).points, nearest)
+
+
 def test_nearest_safe_with_nothing_safe_moves_nothing_and_counts_failures():
     m = safe.nearest_safe(np.array([[0.2, 0.2], [0.7, 0.1]]), np.ones((5, 5), bool), EXTENT)
     assert m.failed == 2 and not m.moved.any()

@@ -13,7 +13,8 @@ circles (section III-C), `safe` keeps the plan off the GP's upper-confidence uns
 and routes the legs round it (`planner.core.safe`, docs/safe.md). A new method is one
 more entry in `METHODS` here and its name in `planner.scenario.METHODS`, which the
 schema checks (a test keeps the two the same). The ablations of docs/ablation.md are
-variants of the three: `gp+tour`, `gpht+tour`, `safe-mean`, `safe-noroute`.
+variants of the three: `gp+tour`, `gpht+tour`, `safe-mean`, `safe-noroute`,
+`safe-nearest`.
 """
 
 from __future__ import annotations
@@ -112,11 +113,14 @@ class Gpht:
 @dataclass(frozen=True)
 class Safe:
     """Upper-confidence avoidance with routed legs (`planner.core.safe`). Its ablations:
-    `safe-mean` judges the unsafe set by the mean alone, `safe-noroute` flies straight."""
+    `safe-mean` judges the unsafe set by the mean alone, `safe-noroute` flies straight,
+    `safe-nearest` moves a point to the nearest safe cell, not the most uncertain one
+    near it."""
 
     name: str = "safe"
     upper_bound: bool = True
     route: bool = True
+    seek: bool = True
     circles = True
 
     def prepare(self, state: AgentState) -> None:
@@ -127,7 +131,8 @@ class Safe:
     def replan(self, state: AgentState) -> Replan:
         from planner.core import safe
 
-        return safe.replan(state, upper_bound=self.upper_bound, route=self.route)
+        return safe.replan(state, upper_bound=self.upper_bound, route=self.route,
+                           seek=self.seek)
 
 
 # The three methods, then ablations that each add or remove one part (docs/ablation.md).
@@ -135,6 +140,7 @@ METHODS: dict[str, Method] = {m.name: m for m in (
     Gp(), Gpht(), Safe(),
     Gp("gp+tour", with_tour=True), Gpht("gpht+tour", with_tour=True),
     Safe("safe-mean", upper_bound=False), Safe("safe-noroute", route=False),
+    Safe("safe-nearest", seek=False),
 )}
 
 

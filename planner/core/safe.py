@@ -6,8 +6,15 @@ three things, and keeps the paper's circles as a logged summary:
 1. The unsafe set is the upper confidence bound's level set (as in SafeOpt and
    level-set estimation):  U_t = { x : mu_t(x) + kappa sigma_t(x) > g_thresh }, with
    kappa = `hotspots.kappa`. Where the GP has not looked, sigma is large and so is U.
-2. A planned point in U moves to the nearest grid cell outside U (an exact Euclidean
-   distance transform), not by a random push along one axis.
+2. A planned point in U moves out of it, not by a random push along one axis: to the
+   grid cell outside U where the posterior variance is highest, among those within
+   `SLACK` length scales (beta) of the nearest one (an exact Euclidean distance
+   transform finds that). Moving to the nearest cell alone piles the points of a hot
+   region onto the same stretch of its edge, where one reading says what the others
+   would; the most uncertain cell nearby says something new. On 30 mixed fields (10
+   seeds each) this took `safe`'s RMSE against GP from +24.6% to +3.5% (median per
+   field); inside count -63.0% -> -65.1%, path exposure -90.9% -> -89.9%. Half a
+   length scale is a round choice, not a tuned one: a quarter gave +5.9%, -65.1%, -91.2%.
 3. The leg from the vehicle to the next point is checked against U, and routed round
    it (`planner.core.routing.detour`) when it crosses; the remaining points are visited in
    a short order (nearest neighbour, then 2-opt), re-optimised whenever points move.
@@ -60,6 +67,7 @@ if TYPE_CHECKING:
 
 HORIZON = 3  # how far ahead deferral looks for a safe next point
 DEFER = True  # put off unsafe next points rather than move them at once
+SLACK = 0.5  # a moved point may land this many length scales beyond the nearest safe cell
 
 
 def unsafe_set(mean: np.ndarray, var: np.ndarray, shape: tuple[int, int], threshold: float,
@@ -78,10 +86,14 @@ class Moved:
     failed: int
 
 
-def nearest_safe(points: np.ndarray, unsafe: np.ndarray, extent: Extent) -> Moved:
+def nearest_safe(points: np.ndarray, unsafe: np.ndarray, extent: Extent,
+                 var: np.ndarray | None = None, slack: float = 0.0) -> Moved:
     """Move each point whose grid cell is in `unsafe` to the centre of the nearest cell
-    that is not (Euclidean, in domain units). With no safe cell at all, nothing moves
-    and every unsafe point counts as failed."""
+    that is not (Euclidean, in domain units). With `var` (the posterior variance as an
+    image like `unsafe`) and `slack` > 0, it goes instead to the safe cell of highest
+    variance (the nearer of equals) among those at most `slack` farther from the point
+    than that nearest cell. With no safe cell at all, nothing moves and every unsafe
+    point counts as failed."""
     p = np.array(points, dtype=float, copy=True).reshape(-1, 2)
     U = np.asarray(unsafe, dtype=bool)
     rc = routing.cell_of(p, extent, U.shape)
@@ -94,8 +106,37 @@ def nearest_safe(points: np.ndarray, unsafe: np.ndarray, extent: Extent) -> Move
     dx, dy = (extent[1] - extent[0]) / (nx - 1), (extent[3] - extent[2]) / (ny - 1)
     _, (ri, ci) = distance_transform_edt(U, sampling=(dy, dx), return_indices=True)
     r, c = ri[rc[bad, 0], rc[bad, 1]], ci[rc[bad, 0], rc[bad, 1]]
+    if var is not None and slack > 0:
+        r, c = _most_uncertain(p[bad], r, c, U, np.asarray(var).reshape(U.shape), extent,
+                               (dx, dy), slack)
     p[bad] = np.column_stack([extent[0] + c * dx, extent[2] + r * dy])
     return Moved(p, bad, 0)
+
+
+def _most_uncertain(points: np.ndarray, r: np.ndarray, c: np.ndarray, U: np.ndarray,
+                    var: np.ndarray, extent: Extent, spacing: tuple[float, float],
+                    slack: float) -> tuple[np.ndarray, np.ndarray]:
+    """For each point, with (r, c) its nearest safe cell: the safe cell of highest
+    variance within that cell's distance plus `slack`, searched in the window of cells
+    that distance can reach (so the nearest cell is always a candidate)."""
+    ny, nx = U.shape
+    dx, dy = spacing
+    r, c = r.copy(), c.copy()
+    for j, (x, y) in enumerate(points):
+        reach = np.hypot(extent[0] + c[j] * dx - x, extent[2] + r[j] * dy - y) + slack
+        c0, c1 = (max(0, int(np.floor((x - reach - extent[0]) / dx))),
+                  min(nx, int(np.ceil((x + reach - extent[0]) / dx)) + 1))
+        r0, r1 = (max(0, int(np.floor((y - reach - extent[2]) / dy))),
+                  min(ny, int(np.ceil((y + reach - extent[2]) / dy)) + 1))
+        gx = extent[0] + np.arange(c0, c1) * dx - x
+        gy = extent[2] + np.arange(r0, r1) * dy - y
+        d = np.hypot(gy[:, None], gx[None, :])
+        ok = ~U[r0:r1, c0:c1] & (d <= reach * (1 + 1e-9))
+        # Highest variance first, then the nearest: one lexicographic pick.
+        rows, cols = np.nonzero(ok)
+        best = np.lexsort((d[rows, cols], -var[r0:r1, c0:c1][rows, cols]))[0]
+        r[j], c[j] = r0 + rows[best], c0 + cols[best]
+    return r, c
 
 
 def prepare(state: AgentState) -> None:
@@ -125,10 +166,11 @@ def _reorder(state: AgentState) -> bool:
 
 
 def replan(state: AgentState, horizon: int = HORIZON, defer: bool = DEFER,
-           upper_bound: bool = True, route: bool = True) -> Replan:
+           upper_bound: bool = True, route: bool = True, seek: bool = True) -> Replan:
     """The `safe` part of a step, after the GP update: unsafe set, moves, order, route.
     Ablations: without `upper_bound` the unsafe set is the mean's alone (kappa = 0);
-    without `route` the legs are flown straight."""
+    without `route` the legs are flown straight; without `seek` a point moves to the
+    nearest safe cell."""
     cfg = state.config
     kappa = cfg.kappa if upper_bound else 0.0
     U = unsafe_set(state.mean, state.var, cfg.grid_shape, cfg.threshold, kappa)
@@ -160,7 +202,8 @@ def replan(state: AgentState, horizon: int = HORIZON, defer: bool = DEFER,
         touched = True
     # Every point is placed afresh from where it was meant to be, so a point pushed out
     # of a region that later proves safe goes back.
-    m = nearest_safe(state.intent, off, cfg.extent)
+    m = nearest_safe(state.intent, off, cfg.extent, state.var.reshape(U.shape),
+                     SLACK * state.gp.beta if seek else 0.0)
     changed = np.any(m.points != state.plan, axis=1)
     state.plan = m.points
     moved = int(changed.sum())

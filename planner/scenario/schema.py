@@ -29,8 +29,10 @@ if TYPE_CHECKING:
 # three methods, and ablations that each add or remove one part (docs/ablation.md).
 # `+tour` visits the plan in the short order `safe` uses (nearest neighbour, then 2-opt,
 # again after every move); `safe-mean` judges the unsafe set by the mean alone (no
-# upper confidence bound); `safe-noroute` flies straight legs (no routing round U).
-METHODS = ("gp", "gpht", "safe", "gp+tour", "gpht+tour", "safe-mean", "safe-noroute")
+# upper confidence bound); `safe-noroute` flies straight legs (no routing round U);
+# `safe-nearest` moves a point to the nearest safe cell, not the most uncertain near it.
+METHODS = ("gp", "gpht", "safe", "gp+tour", "gpht+tour", "safe-mean", "safe-noroute",
+           "safe-nearest")
 SHARING_MODES = ("none", "average", "data")
 LEARN_MODES = ("none", "ml2")
 # The most test-grid nodes along a side (domain.grid, or an area's cells).
