@@ -68,3 +68,24 @@ def test_no_method_goes_where_the_area_forbids(case, method):
     for a in rec.agents:
         assert area.contains(a.executed).all(), "a measurement in a forbidden place"
         assert _clear(area, shapely.LineString(a.path)), "a flown leg crosses a zone"
+
+
+def test_a_leg_forced_across_the_margin_still_keeps_off_the_zone():
+    """A 100 m star with two 3.75 m holes: the margin round the edge and the holes (a
+    vehicle's overshoot, 10 m, is large beside the area) walls off pockets of allowed
+    cells, so a leg between two of them must cross it; it must not cut across a hole
+    too (it did: the least crossing of the margin went straight through one)."""
+    shell = shapely.Polygon([
+        (50.475, 32.438), (39.292, 45.345), (8.539, 59.389), (-8.539, 59.389),
+        (-39.292, 45.345), (-50.475, 32.438), (-30.0, 0.0), (-25.238, -16.219),
+        (-39.292, -45.345), (-6.404, -44.542), (6.404, -44.542), (19.646, -22.672),
+        (43.177, -12.678), (30.0, 0.0)])
+    holes = [shapely.Point(0.0, y).buffer(3.75, quad_segs=2) for y in (0.0, -15.0)]
+    for method in ("gp", "gpht"):
+        s, _ = _scenario((shell, holes, (0.0, 0.0), 0), method)
+        plans, starts = initial_plans(s), homes(s)
+        for i in range(2):
+            a = new_agent(AgentConfig.from_scenario(s, i + 1), plans[i], starts[i])
+            pts, _ = mission(a)
+            assert _clear(s.area, shapely.LineString(np.vstack([a.position, pts]))), \
+                (method, i)

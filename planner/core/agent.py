@@ -67,9 +67,12 @@ class AgentConfig:
     # A survey area (planner.scenario.area): `forbidden`, the planning mask (an image,
     # rows = y: off the area or in a no-fly zone, grown by a margin; planner.core.nofly),
     # and `scored`, the test-grid nodes (flat) that RMSE and the hot-region map count.
+    # `core`, the cells the zones and the outside touch themselves, without the margin:
+    # what a leg that has to cross the margin still keeps off (`nofly.detour`).
     # None: the whole domain.
     forbidden: np.ndarray | None = None
     scored: np.ndarray | None = None
+    core: np.ndarray | None = None
 
     @classmethod
     def from_scenario(cls, s: Scenario, agent: int, method: str | None = None) -> AgentConfig:
@@ -80,9 +83,10 @@ class AgentConfig:
         # nodes within half a cell's diagonal of one), and as far again as a vehicle
         # overshoots a turn, v^2 / 2a (a survey area's domain is in metres).
         v, gp, h = s.vehicle, s.gp, s.hotspots
+        half_diagonal = 0.5 * float(np.hypot(*grid.spacing))
+        core = None if area is None else area.forbidden_mask(grid, margin_m=half_diagonal)
         touched = None if area is None else area.forbidden_mask(
-            grid, margin_m=0.5 * float(np.hypot(*grid.spacing))
-            + v.speed_m_s ** 2 / (2.0 * v.accel_m_s2))
+            grid, margin_m=half_diagonal + v.speed_m_s ** 2 / (2.0 * v.accel_m_s2))
         assert gp.beta_bounds is not None  # the loader fills it in
         return cls(
             agent=agent, method=method or s.scenario.method, seed=s.scenario.seed,
@@ -94,7 +98,7 @@ class AgentConfig:
             restarts=gp.restarts, alpha_bounds=gp.alpha_bounds,
             beta_bounds=gp.beta_bounds, noise_bounds=gp.noise_bounds,
             forbidden=None if touched is None else nofly.forbidden_cells(touched),
-            scored=None if outside is None else ~outside.ravel(),
+            scored=None if outside is None else ~outside.ravel(), core=core,
         )
 
     @property

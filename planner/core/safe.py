@@ -58,7 +58,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
-from planner.core import routing
+from planner.core import nofly, routing
 from planner.core.methods import Replan
 from planner.scenario.grid import Extent
 
@@ -212,6 +212,7 @@ def replan(state: AgentState, horizon: int = HORIZON, defer: bool = DEFER,
         reordered = _reorder(state) or touched
         state.order_changes += int(reordered)
     if route and routing.leg_crosses(off, cfg.extent, state.position, state.plan[0]):
-        state.route = routing.detour(U, cfg.extent, state.position, state.plan[0], blocked=F)
+        state.route = (routing.detour(U, cfg.extent, state.position, state.plan[0])
+                       if F is None else nofly.detour(cfg, state.position, state.plan[0], U))
         state.detours += int(len(state.route) > 0)
     return Replan(moved, m.failed, reordered, len(state.route))
