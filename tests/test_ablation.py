@@ -9,7 +9,8 @@ import sys
 import numpy as np
 import pytest
 
-from planner.core import routing
+from planner.core import routing, safe
+from planner.core.agent import AgentConfig, new_agent, step
 from planner.core.methods import method_of
 from planner.flight.simulate import simulate
 from planner.scenario import homes, initial_plans, load, validate
@@ -66,10 +67,37 @@ def test_safe_without_routing_flies_straight_legs():
         np.testing.assert_array_equal(a.path[1:], a.executed)
 
 
+def test_safe_seek_moves_points_where_the_gp_knows_least_near_the_nearest_safe_cell():
+    s = paper_like(n_trn=30)
+    assert method_of("safe-seek").seek and not method_of("safe").seek
+    g = lambda p: 3.0 * np.exp(-np.sum((np.asarray(p) - 0.5) ** 2) / 0.02)  # noqa: E731
+    plan = np.random.default_rng(0).random((30, 2))
+    a = new_agent(AgentConfig.from_scenario(s, 1, "safe-seek"), plan, np.array([0.05, 0.05]))
+    differ = 0
+    for _ in range(29):
+        step(a, a.plan[0], g(a.plan[0]))
+        cfg = a.config
+        var = a.var.reshape(cfg.grid_shape)
+        moved = np.any(a.plan != a.intent, axis=1)
+        rc = routing.cell_of(a.plan[moved], cfg.extent, cfg.grid_shape)
+        assert not a.unsafe[rc[:, 0], rc[:, 1]].any()
+        # Each moved point is on a safe cell at least as uncertain as the nearest one.
+        nearest = safe.nearest_safe(a.intent[moved], a.unsafe, cfg.extent).points
+        rn = routing.cell_of(nearest, cfg.extent, cfg.grid_shape)
+        assert np.all(var[rc[:, 0], rc[:, 1]] >= var[rn[:, 0], rn[:, 1]])
+        differ += int(np.any(nearest != a.plan[moved]))
+    assert differ > 0
+    near = simulate(s, "safe")
+    seek = simulate(s, "safe-seek")
+    assert seek.team()["relocations"] > 0
+    assert [a.executed.tolist() for a in near.agents] != [a.executed.tolist()
+                                                          for a in seek.agents]
+
+
 def test_compare_runs_the_ablations(small_config, tmp_path):
     r = subprocess.run([*GPHT, "compare", "--config", str(small_config), "--seeds", "1",
                         "--jobs", "1", "--methods", "gp,gp+tour,gpht+tour,safe-mean,"
-                        "safe-noroute", "--out", str(tmp_path / "cmp")],
+                        "safe-noroute,safe-seek", "--out", str(tmp_path / "cmp")],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "gp+tour vs gp" in r.stdout and "safe-noroute vs gp+tour" in r.stdout

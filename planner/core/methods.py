@@ -13,8 +13,8 @@ circles (section III-C), `safe` keeps the plan off the GP's upper-confidence uns
 and routes the legs round it (`planner.core.safe`, docs/safe.md). A new method is one
 more entry in `METHODS` here and its name in `planner.scenario.METHODS`, which the
 schema checks (a test keeps the two the same). The ablations of docs/ablation.md are
-variants of the three: `gp+tour`, `gpht+tour`, `safe-mean`, `safe-noroute`,
-`safe-nearest`.
+variants of the three: `gp+tour`, `gpht+tour`, `safe-mean`, `safe-noroute`; and
+`safe-seek`, `safe` moving points to uncertain cells rather than the nearest.
 """
 
 from __future__ import annotations
@@ -113,14 +113,14 @@ class Gpht:
 @dataclass(frozen=True)
 class Safe:
     """Upper-confidence avoidance with routed legs (`planner.core.safe`). Its ablations:
-    `safe-mean` judges the unsafe set by the mean alone, `safe-noroute` flies straight,
-    `safe-nearest` moves a point to the nearest safe cell, not the most uncertain one
-    near it."""
+    `safe-mean` judges the unsafe set by the mean alone, `safe-noroute` flies straight.
+    `safe-seek` moves a point to the most uncertain safe cell near the nearest one
+    (docs/safe.md says when that pays)."""
 
     name: str = "safe"
     upper_bound: bool = True
     route: bool = True
-    seek: bool = True
+    seek: bool = False
     circles = True
 
     def prepare(self, state: AgentState) -> None:
@@ -140,7 +140,7 @@ METHODS: dict[str, Method] = {m.name: m for m in (
     Gp(), Gpht(), Safe(),
     Gp("gp+tour", with_tour=True), Gpht("gpht+tour", with_tour=True),
     Safe("safe-mean", upper_bound=False), Safe("safe-noroute", route=False),
-    Safe("safe-nearest", seek=False),
+    Safe("safe-seek", seek=True),
 )}
 
 

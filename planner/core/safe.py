@@ -6,15 +6,13 @@ three things, and keeps the paper's circles as a logged summary:
 1. The unsafe set is the upper confidence bound's level set (as in SafeOpt and
    level-set estimation):  U_t = { x : mu_t(x) + kappa sigma_t(x) > g_thresh }, with
    kappa = `hotspots.kappa`. Where the GP has not looked, sigma is large and so is U.
-2. A planned point in U moves out of it, not by a random push along one axis: to the
-   grid cell outside U where the posterior variance is highest, among those within
-   `SLACK` length scales (beta) of the nearest one (an exact Euclidean distance
-   transform finds that). Moving to the nearest cell alone piles the points of a hot
-   region onto the same stretch of its edge, where one reading says what the others
-   would; the most uncertain cell nearby says something new. On 30 mixed fields (10
-   seeds each) this took `safe`'s RMSE against GP from +24.6% to +3.5% (median per
-   field); inside count -63.0% -> -65.1%, path exposure -90.9% -> -89.9%. Half a
-   length scale is a round choice, not a tuned one: a quarter gave +5.9%, -65.1%, -91.2%.
+2. A planned point in U moves to the nearest grid cell outside U (an exact Euclidean
+   distance transform), not by a random push along one axis. Method `safe-seek` moves
+   it instead to the cell outside U of highest posterior variance among those at most
+   `SLACK` length scales (beta) farther than the nearest one: the points of a small hot
+   region then no longer pile onto one stretch of its edge. That pays on fields of
+   small hot regions and costs on large ones (docs/safe.md has the figures), so it is
+   a method of its own, not the default.
 3. The leg from the vehicle to the next point is checked against U, and routed round
    it (`planner.core.routing.detour`) when it crosses; the remaining points are visited in
    a short order (nearest neighbour, then 2-opt), re-optimised whenever points move.
@@ -166,11 +164,11 @@ def _reorder(state: AgentState) -> bool:
 
 
 def replan(state: AgentState, horizon: int = HORIZON, defer: bool = DEFER,
-           upper_bound: bool = True, route: bool = True, seek: bool = True) -> Replan:
+           upper_bound: bool = True, route: bool = True, seek: bool = False) -> Replan:
     """The `safe` part of a step, after the GP update: unsafe set, moves, order, route.
     Ablations: without `upper_bound` the unsafe set is the mean's alone (kappa = 0);
-    without `route` the legs are flown straight; without `seek` a point moves to the
-    nearest safe cell."""
+    without `route` the legs are flown straight. With `seek` (`safe-seek`) a point moves
+    to the most uncertain safe cell near the nearest one."""
     cfg = state.config
     kappa = cfg.kappa if upper_bound else 0.0
     U = unsafe_set(state.mean, state.var, cfg.grid_shape, cfg.threshold, kappa)

@@ -30,9 +30,9 @@ if TYPE_CHECKING:
 # `+tour` visits the plan in the short order `safe` uses (nearest neighbour, then 2-opt,
 # again after every move); `safe-mean` judges the unsafe set by the mean alone (no
 # upper confidence bound); `safe-noroute` flies straight legs (no routing round U);
-# `safe-nearest` moves a point to the nearest safe cell, not the most uncertain near it.
+# `safe-seek` moves a point to the most uncertain safe cell near the nearest one.
 METHODS = ("gp", "gpht", "safe", "gp+tour", "gpht+tour", "safe-mean", "safe-noroute",
-           "safe-nearest")
+           "safe-seek")
 SHARING_MODES = ("none", "average", "data")
 LEARN_MODES = ("none", "ml2")
 # The most test-grid nodes along a side (domain.grid, or an area's cells).
