@@ -153,7 +153,8 @@ def test_every_method_the_schema_accepts_is_registered():
     from planner.scenario import METHODS as NAMES
 
     assert tuple(METHODS) == NAMES
-    assert [m.circles for m in METHODS.values()] == [False, True, True, False, True, True, True]
+    assert [m.circles for m in METHODS.values()] == [False, True, True, False, True, True, True,
+                                                     True]
 
 
 def test_every_figure_a_run_reports_is_registered_once():
