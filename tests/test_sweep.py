@@ -221,3 +221,48 @@ def test_interrupted_sweep_resumes_where_it_stopped(mid_config, tmp_path):
     r = _gpht("compare", "--config", edited, "--seeds", 1, "--out", out, "--jobs", 1)
     assert r.returncode == 0, r.stderr
     assert all(f.stat().st_mtime_ns != now[f.name] for f in jobs.glob("*seed4.pkl"))
+
+
+def test_the_code_fingerprint_follows_every_source_file(tmp_path):
+    from planner.cli.sweep import code_fingerprint
+
+    pkg = tmp_path / "pkg"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "a.py").write_text("x = 1\n")
+    (pkg / "sub" / "b.py").write_text("y = 2\n")
+    (pkg / "notes.txt").write_text("not code")
+    first = code_fingerprint(pkg)
+    (pkg / "notes.txt").write_text("still not code")
+    assert code_fingerprint(pkg) == first
+    (pkg / "sub" / "b.py").write_text("y = 3\n")
+    assert code_fingerprint(pkg) != first
+    (pkg / "sub" / "b.py").write_text("y = 2\n")
+    assert code_fingerprint(pkg) == first
+    (pkg / "sub" / "b.py").rename(pkg / "b.py")  # same contents, another module
+    assert code_fingerprint(pkg) != first
+
+
+def test_a_job_file_from_other_code_is_run_again(mid_config, tmp_path):
+    import pickle
+
+    from planner.cli.sweep import code_fingerprint, job_key
+
+    out = tmp_path / "o"
+    r = _gpht("compare", "--config", mid_config, "--seeds", 2, "--out", out, "--jobs", 1)
+    assert r.returncode == 0, r.stderr
+    files = sorted((out / "jobs").glob("*.pkl"))
+    assert len(files) == 4
+    before = {f.name: f.stat().st_mtime_ns for f in files}
+    stored = pickle.loads(files[0].read_bytes())
+    assert stored["key"] == job_key(stored["job"], code_fingerprint())  # this code's key
+    # What a gpht without the fingerprint left: the same job, keyed by its inputs alone.
+    stale = files[0]
+    stored["key"] = job_key(stored["job"])
+    stale.write_bytes(pickle.dumps(stored))
+    stamped = stale.stat().st_mtime_ns
+    r = _gpht("compare", "--config", mid_config, "--seeds", 2, "--out", out, "--jobs", 1)
+    assert r.returncode == 0, r.stderr
+    after = {f.name: f.stat().st_mtime_ns for f in (out / "jobs").glob("*.pkl")}
+    assert after[stale.name] != stamped
+    assert pickle.loads(stale.read_bytes())["key"] != stored["key"]
+    assert all(after[n] == t for n, t in before.items() if n != stale.name)

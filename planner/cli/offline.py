@@ -206,6 +206,7 @@ def _sweep(args, label: str, jobs: list[tuple[Scenario, int, str]], names: list[
                   TimeElapsedColumn(), transient=True) as bar:
         task = bar.add_task("runs", total=len(jobs))
         return sweep.run(fn, jobs, out / "jobs", names=names, workers=args.jobs,
+                         fingerprint=sweep.code_fingerprint(),
                          scheduler=getattr(args, "scheduler", None),
                          on_result=lambda: bar.advance(task))
 

@@ -10,6 +10,9 @@ first, then renamed, so a file is never half written). A file records the job's 
 hash of the job and of `fingerprint`; a later sweep with the same key loads the file
 instead of running the job again, so an interrupted sweep resumes where it stopped. A
 file that cannot be read, or that belongs to other inputs, is run again and replaced.
+`gpht compare` fingerprints the planner's own source (`code_fingerprint`), so a sweep
+run again after the code changed (an upgrade, an edit) recomputes rather than reusing
+results the new code would not give.
 
 On Dask, a worker that dies takes with it only the jobs it was running: the scheduler
 runs those again on the workers left, and every result that had arrived is already on
@@ -29,6 +32,16 @@ from typing import Any
 from planner.errors import GphtError
 
 CONNECT_TIMEOUT_S = 10.0
+PLANNER = Path(__file__).resolve().parents[1]  # the package whose code makes a result
+
+
+def code_fingerprint(package: Path = PLANNER) -> str:
+    """A hash of every Python source file of `package` (the planner), by path and
+    contents: what a job's result depends on besides its inputs."""
+    h = hashlib.sha256()
+    for f in sorted(package.rglob("*.py")):
+        h.update(f.relative_to(package).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()
 
 
 def job_key(job: Any, fingerprint: str = "") -> str:
