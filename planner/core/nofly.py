@@ -53,10 +53,14 @@ def detour(cfg: AgentConfig, a: np.ndarray, b: np.ndarray,
            mask: np.ndarray | None = None) -> np.ndarray:
     """Via-points (k, 2) for a -> b round `mask` (costly: method `safe`'s unsafe set)
     and never over the forbidden cells; if that is impossible, over the margin of the
-    forbidden cells but never over the zones themselves (`cfg.core`), where it can."""
+    forbidden cells but never over the zones themselves (`cfg.core`), where it can.
+    Without a survey area, simply round `mask`."""
     from planner.core import routing
 
     F = cfg.forbidden
+    if F is None:
+        assert mask is not None  # without an area only `safe` routes, round its mask
+        return routing.detour(mask, cfg.extent, a, b)
     soft = np.zeros_like(F) if mask is None else np.asarray(mask, dtype=bool)
     route = routing.detour(soft, cfg.extent, a, b, blocked=F)
     if cfg.core is not None and crosses(cfg.core, cfg.extent, np.vstack([a, route, b])):

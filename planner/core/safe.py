@@ -14,7 +14,8 @@ three things, and keeps the paper's circles as a logged summary:
    small hot regions and costs on large ones (docs/safe.md has the figures), so it is
    a method of its own, not the default.
 3. The leg from the vehicle to the next point is checked against U, and routed round
-   it (`planner.core.routing.detour`) when it crosses; the remaining points are visited in
+   it (`planner.core.nofly.detour`, which also keeps off a survey area's no-fly
+   cells) when it crosses; the remaining points are visited in
    a short order (nearest neighbour, then 2-opt), re-optimised whenever points move.
 
 Keeping the map while staying out
@@ -210,7 +211,6 @@ def replan(state: AgentState, horizon: int = HORIZON, defer: bool = DEFER,
         reordered = _reorder(state) or touched
         state.order_changes += int(reordered)
     if route and routing.leg_crosses(off, cfg.extent, state.position, state.plan[0]):
-        state.route = (routing.detour(U, cfg.extent, state.position, state.plan[0])
-                       if F is None else nofly.detour(cfg, state.position, state.plan[0], U))
+        state.route = nofly.detour(cfg, state.position, state.plan[0], U)
         state.detours += int(len(state.route) > 0)
     return Replan(moved, m.failed, reordered, len(state.route))
