@@ -92,25 +92,17 @@ def _brute_counts(B, c):
     return np.array(area), np.array(outside)
 
 
-def _lazy_greedy_reference(member, min_gain):
-    """The plain lazy greedy: recount a candidate's gain each time it is popped."""
-    import heapq
-
+def _plain_greedy_reference(member, min_gain):
+    """The textbook greedy cover: recount every candidate, take the first best."""
     covered = np.zeros(member.shape[1], dtype=bool)
-    heap = [(-int(g), k) for k, g in enumerate(member.sum(axis=1))]
-    heapq.heapify(heap)
     chosen = []
-    while heap:
-        _, k = heapq.heappop(heap)
-        gain = int(np.count_nonzero(member[k] & ~covered))
-        if gain < min_gain:
-            continue
-        if heap and gain < -heap[0][0]:
-            heapq.heappush(heap, (-gain, k))
-            continue
+    while True:
+        gain = (member & ~covered).sum(axis=1)
+        k = int(gain.argmax())
+        if gain[k] < min_gain:
+            return chosen
         chosen.append(k)
         covered |= member[k]
-    return chosen
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -127,6 +119,7 @@ def test_fast_counts_members_and_cover_match_the_direct_computation(seed):
                          rng.uniform(1, 16, k)])
     c[: k // 2, :2] = np.floor(c[: k // 2, :2]) + 0.5  # Hough's half-pixel centres
     c[: k // 4, 2] = np.rint(c[: k // 4, 2])  # and radii exactly on cell boundaries
+    c[k // 2: 3 * k // 4] = np.rint(c[k // 2: 3 * k // 4])  # whole-cell centres: 3-4-5 ties
     area, outside = _outside_counts(B, c)
     ref_area, ref_outside = _brute_counts(B, c)
     np.testing.assert_array_equal(area, ref_area)
@@ -140,4 +133,4 @@ def test_fast_counts_members_and_cover_match_the_direct_computation(seed):
             member[k, lo:hi] = True
     np.testing.assert_array_equal(member, direct)
     for min_gain in (1, 3, 10):
-        assert _greedy_cover(a, b, min_gain) == _lazy_greedy_reference(direct, min_gain)
+        assert _greedy_cover(a, b, min_gain) == _plain_greedy_reference(direct, min_gain)
