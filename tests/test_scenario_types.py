@@ -41,7 +41,7 @@ DEFAULTS = {
            "restarts": 4, "alpha_bounds": (0.01, 100.0), "beta_bounds": None,
            "noise_bounds": (1e-6, 10.0)},
     "hotspots": {"threshold": 1.0, "r_min": 0.05, "r_max": 0.15, "sensitivity": 1.0,
-                 "max_tries": 50, "kappa": 0.75},
+                 "max_tries": 50, "kappa": 0.75, "sentinel": 0.8},
     "sharing": {"mode": "data", "R_c": 0.2},
     "world": {"origin": (-35.363262, 149.165237, 584.0), "side_m": 200.0, "altitude_m": 20.0,
               "max_altitude_m": 120.0, "fence_margin_m": 20.0, "homes": None},
@@ -110,6 +110,8 @@ def test_an_area_gives_its_table_and_its_region():
      "field.sources[0].width: missing"),
     ({"gp": {"beta": 2.0}}, "gp.beta_bounds: must include gp.beta (2), got [0.01, 1]"),
     ({"hotspots": {"r_min": 0.3}}, "hotspots.r_min: must be <= r_max (0.15), got 0.3"),
+    ({"hotspots": {"sentinel": 1.5}}, "hotspots.sentinel: must be <= 1, got 1.5"),
+    ({"hotspots": {"sentinel": 0}}, "hotspots.sentinel: must be > 0, got 0"),
     ({"area": {"cell_m": 5.0}},
      "area.file: required in [area] (a GeoJSON or QGroundControl .plan)"),
 ])

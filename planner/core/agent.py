@@ -55,6 +55,8 @@ class AgentConfig:
     R_c: float
     # `safe`: the unsafe set is mu + kappa sigma > threshold. Defaults: the schema's.
     kappa: float = Hotspots.kappa
+    # `safe-sense`: a reading streamed on the way above sentinel x threshold (`sense`)
+    sentinel: float = Hotspots.sentinel
     # Learned hyperparameters (planner.core.learn): "none" keeps alpha, beta, noise fixed.
     learn: str = GP.learn
     refit_every: int = GP.refit_every
@@ -94,7 +96,7 @@ class AgentConfig:
             alpha=gp.alpha, beta=gp.beta, noise=gp.noise,
             threshold=h.threshold, r_min=h.r_min, r_max=h.r_max, sensitivity=h.sensitivity,
             max_tries=h.max_tries, sharing=s.sharing.mode, R_c=s.sharing.R_c,
-            kappa=h.kappa, learn=gp.learn, refit_every=gp.refit_every,
+            kappa=h.kappa, sentinel=h.sentinel, learn=gp.learn, refit_every=gp.refit_every,
             restarts=gp.restarts, alpha_bounds=gp.alpha_bounds,
             beta_bounds=gp.beta_bounds, noise_bounds=gp.noise_bounds,
             forbidden=None if touched is None else nofly.forbidden_cells(touched),
@@ -140,6 +142,10 @@ class AgentState:
     prior_grid: np.ndarray | None = None  # `average` mode: the kept fused mean (the GP prior)
     prior_version: int = 0
     hypers: list = field(default_factory=list)  # `ml2`: each refit (planner.core.learn.Refit)
+    # A method that senses on the way (`sense`): the GP of the measurements and the
+    # sentinel readings, which judges the unsafe set, and those readings (x, y, value).
+    safety: IncrementalGP | None = None
+    sentinels: list[tuple[float, float, float]] = field(default_factory=list)
     vias: dict[bytes, np.ndarray] = field(default_factory=dict)  # nofly.leg_vias' cache
 
     @property
@@ -184,6 +190,9 @@ def new_agent(config: AgentConfig, plan: np.ndarray, home: np.ndarray) -> AgentS
     gp = IncrementalGP(config.test_points, config.alpha, config.beta, config.noise)
     state = AgentState(config=config, gp=gp, plan=np.array(plan, dtype=float),
                        position=np.array(home, dtype=float))
+    if method_of(config.method).senses:
+        state.safety = IncrementalGP(config.test_points, config.alpha, config.beta,
+                                     config.noise)
     method_of(config.method).prepare(state)
     nofly.keep_out(state)
     return state
@@ -212,6 +221,8 @@ def condition(state: AgentState, m: Measurement) -> bool:
         return False
     state.known[m.key] = m
     state.gp.add(np.array([m.x, m.y]), m.value)
+    if state.safety is not None:
+        state.safety.add(np.array([m.x, m.y]), m.value)
     return True
 
 
@@ -236,7 +247,10 @@ def set_prior(state: AgentState, grid: np.ndarray) -> None:
     cfg = state.config
     state.prior_grid = np.asarray(grid, dtype=float).copy()
     state.prior_version += 1
-    state.gp.set_prior_mean(grid_interpolator(state.prior_grid, cfg.grid_shape, cfg.extent))
+    prior = grid_interpolator(state.prior_grid, cfg.grid_shape, cfg.extent)
+    state.gp.set_prior_mean(prior)
+    if state.safety is not None:
+        state.safety.set_prior_mean(prior)
 
 
 def outbox(state: AgentState) -> PeerMessage:
@@ -300,6 +314,30 @@ def step(
     changed = moved > 0 or reordered or route > 0
     return StepResult(state.step - 1, m, changed, moved, failed, peers, outbox(state),
                       reordered, route)
+
+
+def sense(state: AgentState, point: np.ndarray, value: float) -> bool:
+    """A reading the sensor streamed on the way to plan[0], at `point`: not a measurement.
+
+    With a method that senses (`safe-sense`), a reading above `sentinel` x threshold says
+    that a hot region lies close ahead, before the vehicle reaches it. It joins the
+    safety model alone (the estimate, and so RMSE, stays the measurements'), and the plan
+    is placed again from `point`, where the vehicle now is, as after a step. Returns
+    whether the plan or the leg's route changed: a driver then flies the new leg."""
+    cfg = state.config
+    point = np.asarray(point, dtype=float).reshape(2)
+    if state.safety is None or not (np.all(np.isfinite(point)) and np.isfinite(value)) \
+            or value <= cfg.sentinel * cfg.threshold or not len(state.plan):
+        return False
+    state.safety.add(point, float(value))
+    state.sentinels.append((float(point[0]), float(point[1]), float(value)))
+    state.position = point
+    plan, route = state.plan.copy(), state.route.copy()
+    r = method_of(cfg.method).replan(state)
+    kept_out, _ = nofly.keep_out(state)
+    state.relocations += r.moved + kept_out
+    state.relocation_failures += r.failed
+    return not (np.array_equal(plan, state.plan) and np.array_equal(route, state.route))
 
 
 def mission(state: AgentState, limit: int | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -118,4 +118,6 @@ def maybe_refit(state) -> Refit | None:
 def apply(state, refit: Refit) -> None:
     """Rebuild the agent's GP with a refit's values and remember it."""
     state.gp.refit(refit.alpha, refit.beta, refit.noise)
+    if state.safety is not None:  # the safety model follows (`safe-sense`)
+        state.safety.refit(refit.alpha, refit.beta, refit.noise)
     state.hypers.append(refit)

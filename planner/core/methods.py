@@ -4,6 +4,7 @@ After each step's GP update and hot-region map (eqs. 8, 9), an agent's method de
 what becomes of its remaining plan. A method is a small object with:
 
 * `circles`: whether it needs eq. 9's circles (fitting them is the step's dearest part);
+* `senses`: whether it reads the sensor on the way too (`planner.core.agent.sense`);
 * `prepare(state)`: once, before the first leg;
 * `replan(state) -> Replan`: after each step, changing `state.plan` (and the method's own
   fields of the state) in place, and saying what it did.
@@ -14,7 +15,8 @@ and routes the legs round it (`planner.core.safe`, docs/safe.md). A new method i
 more entry in `METHODS` here and its name in `planner.scenario.METHODS`, which the
 schema checks (a test keeps the two the same). The ablations of docs/ablation.md are
 variants of the three: `gp+tour`, `gpht+tour`, `safe-mean`, `safe-noroute`; and
-`safe-seek`, `safe` moving points to uncertain cells rather than the nearest.
+`safe-seek`, `safe` moving points to uncertain cells rather than the nearest, and
+`safe-sense`, `safe-seek` that also heeds the readings streamed on the way (docs/safe.md).
 """
 
 from __future__ import annotations
@@ -47,6 +49,9 @@ class Method(Protocol):
     @property
     def circles(self) -> bool: ...
 
+    @property
+    def senses(self) -> bool: ...
+
     def prepare(self, state: AgentState) -> None: ...
 
     def replan(self, state: AgentState) -> Replan: ...
@@ -74,6 +79,7 @@ class Gp:
     name: str = "gp"
     with_tour: bool = False
     circles = False
+    senses = False
 
     def prepare(self, state: AgentState) -> None:
         if self.with_tour:
@@ -92,6 +98,7 @@ class Gpht:
     name: str = "gpht"
     with_tour: bool = False
     circles = True
+    senses = False
 
     def prepare(self, state: AgentState) -> None:
         if self.with_tour:
@@ -115,12 +122,14 @@ class Safe:
     """Upper-confidence avoidance with routed legs (`planner.core.safe`). Its ablations:
     `safe-mean` judges the unsafe set by the mean alone, `safe-noroute` flies straight.
     `safe-seek` moves a point to the most uncertain safe cell near the nearest one
-    (docs/safe.md says when that pays)."""
+    (docs/safe.md says when that pays). `safe-sense` is `safe-seek` that also judges the
+    unsafe set by the readings streamed on the way (`planner.core.agent.sense`)."""
 
     name: str = "safe"
     upper_bound: bool = True
     route: bool = True
     seek: bool = False
+    senses: bool = False
     circles = True
 
     def prepare(self, state: AgentState) -> None:
@@ -140,7 +149,7 @@ METHODS: dict[str, Method] = {m.name: m for m in (
     Gp(), Gpht(), Safe(),
     Gp("gp+tour", with_tour=True), Gpht("gpht+tour", with_tour=True),
     Safe("safe-mean", upper_bound=False), Safe("safe-noroute", route=False),
-    Safe("safe-seek", seek=True),
+    Safe("safe-seek", seek=True), Safe("safe-sense", seek=True, senses=True),
 )}
 
 

@@ -172,7 +172,10 @@ def replan(state: AgentState, horizon: int = HORIZON, defer: bool = DEFER,
     to the most uncertain safe cell near the nearest one."""
     cfg = state.config
     kappa = cfg.kappa if upper_bound else 0.0
-    U = unsafe_set(state.mean, state.var, cfg.grid_shape, cfg.threshold, kappa)
+    # A method that senses on the way judges U by its safety model (the measurements
+    # and the sentinel readings); the estimate is the measurements' alone.
+    model = state.safety or state.gp
+    U = unsafe_set(model.mean, model.var, cfg.grid_shape, cfg.threshold, kappa)
     state.unsafe = U
     F = cfg.forbidden  # a survey area's no-fly cells: never a place to be or to cross
     off = U if F is None else U | F
@@ -201,8 +204,8 @@ def replan(state: AgentState, horizon: int = HORIZON, defer: bool = DEFER,
         touched = True
     # Every point is placed afresh from where it was meant to be, so a point pushed out
     # of a region that later proves safe goes back.
-    m = nearest_safe(state.intent, off, cfg.extent, state.var.reshape(U.shape),
-                     SLACK * state.gp.beta if seek else 0.0)
+    m = nearest_safe(state.intent, off, cfg.extent, model.var.reshape(U.shape),
+                     SLACK * model.beta if seek else 0.0)
     changed = np.any(m.points != state.plan, axis=1)
     state.plan = m.points
     moved = int(changed.sum())

@@ -3,7 +3,10 @@ planned point and reads the true field there, exactly (Assumption 4) or with Gau
 noise of sd `vehicle.sensor_noise`, as the stub's sensor does. Errors and inside counts
 are always scored against the true field, never the readings. Method `safe`
 flies through the via-points of its routed leg first (`AgentState.route`); the flown
-path of every agent is kept, and its exposure (`planner.core.exposure`) recorded.
+path of every agent is kept, and its exposure (`planner.core.exposure`) recorded. A
+method that senses on the way (`safe-sense`) also reads the field along each leg at the
+sensor's streaming rate (`vehicle.sensor_rate_hz`), as the stub's sensor streams, and
+hands each reading to `planner.core.agent.sense` (`fly_leg`).
 
 `simulate(scenario, method)` runs Algorithm 1 for all agents in lock step and records
 per-step metrics against the truth. Agents hear the messages their neighbours published
@@ -18,13 +21,45 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from planner.core import exposure, metrics
-from planner.core.agent import AgentConfig, new_agent, step
+from planner.core.agent import AgentConfig, AgentState, new_agent, sense, step
 from planner.core.record import AgentRecord, RunRecord
 from planner.scenario import Scenario, field_of, homes, initial_plans
+from planner.scenario.fields import Field
 from vehicle_io.geodesy import GeoFrame
 
 if TYPE_CHECKING:  # the recorder's module loads only when a run records
     from planner.recording.rerun_log import RerunTarget
+
+
+MAX_TURNS = 20  # sentinel readings that may change one leg; past them it is flown as planned
+
+
+def fly_leg(state: AgentState, g: Field, spacing: float, read: Callable[[float], float],
+            path: list[np.ndarray]) -> None:
+    """Fly `state`'s next leg (its route's via-points, then plan[0]) reading the field
+    every `spacing` domain units on the way, and append its vertices to `path`. Each
+    reading goes to `sense`; when the plan or the route changes, the vehicle turns
+    where it read and flies the new leg from there. `read` adds the sensor's noise."""
+    turns = 0
+    while True:
+        leg = np.vstack([state.position[None], state.route.reshape(-1, 2), state.plan[:1]])
+        turned = False
+        for a, b in zip(leg[:-1], leg[1:], strict=True):
+            length = float(np.linalg.norm(b - a))
+            if turns < MAX_TURNS and length > spacing:
+                samples = a + np.arange(1, int(length / spacing) + 1)[:, None] * (
+                    (b - a) * (spacing / length))
+                for p, v in zip(samples, g(samples), strict=True):
+                    if sense(state, p, read(float(v))):
+                        path.append(p)
+                        turns += 1
+                        turned = True
+                        break
+                if turned:
+                    break
+            path.append(b)
+        if not turned:
+            return
 
 
 def simulate(
@@ -63,13 +98,24 @@ def simulate(
     # its k-th reading, so methods are compared on the same sensor.
     noise = [np.random.default_rng([s.scenario.seed, i + 1, 5]) for i in range(n_agents)]
     paths: list[list[np.ndarray]] = [[a.position.copy()] for a in agents]
+    mpu = GeoFrame.from_scenario(s).metres_per_unit
+    rate = s.vehicle.sensor_rate_hz
+    spacing = s.vehicle.speed_m_s / rate / mpu if rate > 0 else 0.0
+    # Streamed readings draw their noise from streams of their own, so that the k-th
+    # measurement's noise is the same whether or not a method senses on the way.
+    stream = [np.random.default_rng([s.scenario.seed, i + 1, 7]) for i in range(n_agents)]
     inbox: list = []
     for t in range(n_trn):
         outbox = []
         for i, a in enumerate(agents):
-            point = a.plan[0]
             leg_start = len(paths[i]) - 1
-            paths[i].extend([*a.route, point])
+            if a.safety is not None and spacing > 0:
+                rng = stream[i]
+                fly_leg(a, g, spacing, lambda v, rng=rng: v + noise_sd * rng.standard_normal()
+                        if noise_sd else v, paths[i])
+            else:
+                paths[i].extend([*a.route, a.plan[0]])
+            point = a.plan[0]
             value = float(g(point))
             reading = value + noise_sd * noise[i].standard_normal() if noise_sd else value
             result = step(a, point, reading, inbox)
@@ -85,7 +131,6 @@ def simulate(
             progress(t + 1)
     cfg = agents[0].config
     flown = [np.array(p) for p in paths]
-    mpu = GeoFrame.from_scenario(s).metres_per_unit
     step_len = exposure.leg_step(cfg.extent)
     exp = [exposure.polyline(g, p, cfg.threshold, mpu, s.vehicle.speed_m_s, step_len)
            for p in flown]

@@ -32,7 +32,7 @@ if TYPE_CHECKING:
 # upper confidence bound); `safe-noroute` flies straight legs (no routing round U);
 # `safe-seek` moves a point to the most uncertain safe cell near the nearest one.
 METHODS = ("gp", "gpht", "safe", "gp+tour", "gpht+tour", "safe-mean", "safe-noroute",
-           "safe-seek")
+           "safe-seek", "safe-sense")
 SHARING_MODES = ("none", "average", "data")
 LEARN_MODES = ("none", "ml2")
 # The most test-grid nodes along a side (domain.grid, or an area's cells).
@@ -285,6 +285,9 @@ class Hotspots:
     sensitivity: float = key(1.0, _num(0, 1))
     max_tries: int = key(50, _int(1, 10_000))
     kappa: float = key(0.75, _num(0))
+    # `safe-sense`: a reading streamed on the way above sentinel x threshold marks a hot
+    # region ahead (docs/safe.md)
+    sentinel: float = key(0.8, _num(0, 1, strict_lo=True))
 
 
 @dataclass(frozen=True)
