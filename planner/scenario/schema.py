@@ -30,7 +30,8 @@ if TYPE_CHECKING:
 # `+tour` visits the plan in the short order `safe` uses (nearest neighbour, then 2-opt,
 # again after every move); `safe-mean` judges the unsafe set by the mean alone (no
 # upper confidence bound); `safe-noroute` flies straight legs (no routing round U);
-# `safe-seek` moves a point to the most uncertain safe cell near the nearest one.
+# `safe-seek` moves a point to the most uncertain safe cell near the nearest one;
+# `safe-sense` is `safe-seek` heeding the readings streamed on the way.
 METHODS = ("gp", "gpht", "safe", "gp+tour", "gpht+tour", "safe-mean", "safe-noroute",
            "safe-seek", "safe-sense")
 SHARING_MODES = ("none", "average", "data")
