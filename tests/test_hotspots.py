@@ -92,17 +92,25 @@ def _brute_counts(B, c):
     return np.array(area), np.array(outside)
 
 
-def _plain_greedy_reference(member, min_gain):
-    """The textbook greedy cover: recount every candidate, take the first best."""
+def _lazy_greedy_reference(member, min_gain):
+    """The plain lazy greedy: recount a candidate's gain each time it is popped."""
+    import heapq
+
     covered = np.zeros(member.shape[1], dtype=bool)
+    heap = [(-int(g), k) for k, g in enumerate(member.sum(axis=1))]
+    heapq.heapify(heap)
     chosen = []
-    while True:
-        gain = (member & ~covered).sum(axis=1)
-        k = int(gain.argmax())
-        if gain[k] < min_gain:
-            return chosen
+    while heap:
+        _, k = heapq.heappop(heap)
+        gain = int(np.count_nonzero(member[k] & ~covered))
+        if gain < min_gain:
+            continue
+        if heap and gain < -heap[0][0]:
+            heapq.heappush(heap, (-gain, k))
+            continue
         chosen.append(k)
         covered |= member[k]
+    return chosen
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -133,4 +141,4 @@ def test_fast_counts_members_and_cover_match_the_direct_computation(seed):
             member[k, lo:hi] = True
     np.testing.assert_array_equal(member, direct)
     for min_gain in (1, 3, 10):
-        assert _greedy_cover(a, b, min_gain) == _plain_greedy_reference(direct, min_gain)
+        assert _greedy_cover(a, b, min_gain) == _lazy_greedy_reference(direct, min_gain)

@@ -25,14 +25,16 @@ cost grows with the image and the radius range in pixels.
 
 Because s = 1 yields many overlapping candidates, we then do what MATLAB's metric-based
 ranking does implicitly: keep candidates with at most `max_spill` of their disc outside
-the region, and choose among them greedily (greedy set cover) the ones that add the
-most uncovered region, until a circle adds fewer than `min_gain` cells.
+the region, and choose among them greedily (lazy greedy set cover) the ones that add
+the most uncovered region, until a circle adds fewer than `min_gain` cells.
 
 `coverage` measures the result: the share of the region inside some circle, and the
 share of the circles' area (their union, on the grid) that lies outside the region.
 """
 
 from __future__ import annotations
+
+import heapq
 
 import numpy as np
 
@@ -123,24 +125,44 @@ def _disc_runs(B: np.ndarray, cand: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 
 
 def _greedy_cover(a: np.ndarray, b: np.ndarray, min_gain: int) -> list[int]:
-    """Greedy set cover of the region cells by the candidate discs given as runs
-    (`_disc_runs`): the indices of the candidates chosen, each the one that adds the
-    most uncovered cells (the first such on a tie), until none adds `min_gain`.
+    """Lazy greedy set cover of the region cells by the candidate discs given as runs
+    (`_disc_runs`): the indices of the candidates chosen, each the one that adds the most
+    uncovered cells, until none adds `min_gain`.
 
-    Each round recounts every candidate at once, from prefix sums of the uncovered
-    cells summed over its runs."""
+    A candidate's gain only shrinks as others are chosen, so a heap of stale upper bounds
+    finds the best without recounting every candidate. Between two choices nothing is
+    covered, so each round recounts every candidate at once (prefix sums of the
+    uncovered cells, summed over runs) and the heap then runs on those counts alone: the
+    same choices as recounting on each pop."""
     uncovered = np.ones(int(b.max(initial=0)), np.intp)
     count = np.zeros(len(uncovered) + 1, np.intp)
-    chosen: list[int] = []
-    while True:
+
+    def gains() -> list[int]:
         np.cumsum(uncovered, out=count[1:])
-        gain = (count[b] - count[a]).sum(axis=1)
-        k = int(gain.argmax())
-        if gain[k] < min_gain:
-            return chosen
+        return (count[b] - count[a]).sum(axis=1).tolist()
+
+    gain_of = gains()
+    heap = [(-g, k) for k, g in enumerate(gain_of)]
+    heapq.heapify(heap)
+    chosen: list[int] = []
+    while heap:
+        while heap:
+            _, k = heapq.heappop(heap)
+            gain = gain_of[k]
+            if gain < min_gain:
+                continue
+            if heap and gain < -heap[0][0]:
+                heapq.heappush(heap, (-gain, k))
+                continue
+            break
+        else:
+            break
         chosen.append(k)
         for lo, hi in zip(a[k].tolist(), b[k].tolist(), strict=True):
-            uncovered[lo:hi] = 0
+            if hi > lo:
+                uncovered[lo:hi] = 0
+        gain_of = gains()
+    return chosen
 
 
 def detect_circles(
