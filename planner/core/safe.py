@@ -174,7 +174,7 @@ def replan(state: AgentState, horizon: int = HORIZON, defer: bool = DEFER,
     kappa = cfg.kappa if upper_bound else 0.0
     # A method that senses on the way judges U by its safety model (the measurements
     # and the sentinel readings); the estimate is the measurements' alone.
-    model = state.safety or state.gp
+    model = state.safety if state.safety is not None else state.gp
     U = unsafe_set(model.mean, model.var, cfg.grid_shape, cfg.threshold, kappa)
     state.unsafe = U
     F = cfg.forbidden  # a survey area's no-fly cells: never a place to be or to cross
