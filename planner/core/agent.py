@@ -281,6 +281,17 @@ def update_map(state: AgentState) -> None:
     state.binary_map = new_map
 
 
+def _replan(state: AgentState) -> tuple[int, int, bool, int]:
+    """The method's part, then the area's hard limits whatever the method; counts the
+    moves. Returns (points moved, points it could not move, reordered, via-points)."""
+    r = method_of(state.config.method).replan(state)
+    kept_out, vias = nofly.keep_out(state)
+    moved = r.moved + kept_out
+    state.relocations += moved
+    state.relocation_failures += r.failed
+    return moved, r.failed, r.reordered, r.route + vias
+
+
 def step(
     state: AgentState, point: np.ndarray, value: float, inbox: Sequence[PeerMessage] = ()
 ) -> StepResult:
@@ -305,11 +316,7 @@ def step(
         maybe_refit(state)
     update_map(state)
 
-    r = method_of(cfg.method).replan(state)
-    kept_out, vias = nofly.keep_out(state)  # the area's hard limits, whatever the method
-    moved, failed, reordered, route = r.moved + kept_out, r.failed, r.reordered, r.route + vias
-    state.relocations += moved
-    state.relocation_failures += failed
+    moved, failed, reordered, route = _replan(state)
     state.step += 1
     changed = moved > 0 or reordered or route > 0
     return StepResult(state.step - 1, m, changed, moved, failed, peers, outbox(state),
@@ -325,18 +332,18 @@ def sense(state: AgentState, point: np.ndarray, value: float) -> bool:
     is placed again from `point`, where the vehicle now is, as after a step. Returns
     whether the plan or the leg's route changed: a driver then flies the new leg."""
     cfg = state.config
+    # Most readings on the way are below the sentinel: that test comes first (a NaN
+    # fails it too), as the simulator asks at every sample of a leg.
+    if state.safety is None or not value > cfg.sentinel * cfg.threshold or not len(state.plan):
+        return False
     point = np.asarray(point, dtype=float).reshape(2)
-    if state.safety is None or not (np.all(np.isfinite(point)) and np.isfinite(value)) \
-            or value <= cfg.sentinel * cfg.threshold or not len(state.plan):
+    if not (np.all(np.isfinite(point)) and np.isfinite(value)):
         return False
     state.safety.add(point, float(value))
     state.sentinels.append((float(point[0]), float(point[1]), float(value)))
     state.position = point
     plan, route = state.plan.copy(), state.route.copy()
-    r = method_of(cfg.method).replan(state)
-    kept_out, _ = nofly.keep_out(state)
-    state.relocations += r.moved + kept_out
-    state.relocation_failures += r.failed
+    _replan(state)
     return not (np.array_equal(plan, state.plan) and np.array_equal(route, state.route))
 
 
