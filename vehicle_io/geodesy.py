@@ -11,8 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pymap3d
-from pymap3d import rcurve
 
 
 @dataclass(frozen=True)
@@ -49,6 +47,8 @@ class GeoFrame:
 
     def to_geodetic(self, x, y, up=0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Domain point (and height above the origin) to (lat, lon, alt AMSL)."""
+        import pymap3d  # here, not at the top: `gpht sim` needs only the scale (20 ms)
+
         e, n = self.to_enu(x, y)
         return pymap3d.enu2geodetic(e, n, up, self.lat0, self.lon0, self.alt0)
 
@@ -63,6 +63,8 @@ class GeoFrame:
         meridian's north. Without the factors the two disagree by 13 cm 1 km from the
         origin at alt0 = 584 m; with them, by 0.04 mm at any height (tests/test_gis.py).
         """
+        from pymap3d import rcurve
+
         n, m = rcurve.transverse(self.lat0), rcurve.meridian(self.lat0)
         proj = (f"+proj=ortho +lat_0={float(self.lat0)!r} +lon_0={float(self.lon0)!r} "
                 "+x_0=0 +y_0=0 +datum=WGS84 +units=m +no_defs")
@@ -70,6 +72,8 @@ class GeoFrame:
 
     def from_geodetic(self, lat, lon, alt=None) -> tuple[np.ndarray, np.ndarray]:
         """(lat, lon) to the domain point below it."""
+        import pymap3d
+
         e, n, _ = pymap3d.geodetic2enu(
             lat, lon, self.alt0 if alt is None else alt, self.lat0, self.lon0, self.alt0
         )

@@ -22,7 +22,6 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from planner.cli import sweep
 from planner.core import metrics
 from planner.core.record import RunRecord
 from planner.errors import GphtError, InputError
@@ -201,7 +200,10 @@ def _sweep(args, label: str, jobs: list[tuple[Scenario, int, str]], names: list[
            out: Path, fn=_run_one) -> list:
     """Every job's record, with a progress bar; each is kept in out/jobs as it arrives."""
     # The scenario itself travels with each job, so a cluster's workers need no copy of
-    # the file (planner.cli.sweep).
+    # the file (planner.cli.sweep). Imported here: `gpht sim` runs no sweep and need not
+    # load its process pool (20 ms).
+    from planner.cli import sweep
+
     with Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), transient=True) as bar:
         task = bar.add_task("runs", total=len(jobs))

@@ -34,6 +34,7 @@ share of the circles' area (their union, on the grid) that lies outside the regi
 
 from __future__ import annotations
 
+import functools
 import heapq
 
 import numpy as np
@@ -58,29 +59,39 @@ def _clamp(a: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return np.minimum(np.maximum(a, lo), hi)
 
 
+@functools.lru_cache(maxsize=16)
+def _span_table(pad: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For discs of whole-pixel radius below `pad`: the row offsets of a window of
+    2 pad - 1 rows (shifted by pad), and per radius and row offset the columns, relative
+    to the centre, just right and just left of the disc's span (both 0 where the disc does
+    not reach that row). The same for every map of a run, so it is made once."""
+    dy = np.arange(-pad + 1, pad)
+    h2 = np.arange(pad + 1)[:, None] ** 2 - dy[None, :] ** 2
+    half = np.sqrt(np.maximum(h2, 0)).astype(np.intp)
+    return dy + pad, np.where(h2 >= 0, half + 1, 0), np.where(h2 >= 0, -half, 0)
+
+
 def _outside_counts(B: np.ndarray, circles_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per circle (rounded to whole pixels): the grid cells inside it, and those of them
     outside the region. Each disc is a stack of row spans, and each span's count is a
     difference of row-wise prefix sums, so the cost is O(candidates x radius)."""
     ny, nx = B.shape
-    cx = _clamp(np.rint(circles_px[:, 0]).astype(np.intp), 0, nx - 1)
-    cy = _clamp(np.rint(circles_px[:, 1]).astype(np.intp), 0, ny - 1)
-    r = np.rint(circles_px[:, 2]).astype(np.intp)
+    c = np.rint(circles_px).astype(np.intp)
+    cx = _clamp(c[:, 0], 0, nx - 1)
+    cy = _clamp(c[:, 1], 0, ny - 1)
+    r = c[:, 2]
     pad = int(r.max()) + 1
     # Row prefix sums of "on the grid" (low 16 bits) and "outside the region" (high
     # bits) in one int32 image: one pass serves both counts, which stay below 2^16.
     # Zero padding, so cells off the grid count neither as area nor as spill.
     w = nx + 2 * pad + 1
     packed = np.zeros((ny + 2 * pad, w), np.int32)
-    packed[pad:-pad, pad + 1:pad + 1 + nx] = 1 + ((~B).astype(np.int32) << 16)
+    on_grid = packed[pad:-pad, pad + 1:pad + 1 + nx]
+    on_grid[...] = 1 + (1 << 16)
+    on_grid[B] = 1
     np.cumsum(packed, axis=1, out=packed)
-    # Span ends by radius and row offset; a row a disc does not reach gets an empty span.
-    dy = np.arange(-pad + 1, pad)
-    h2 = np.arange(pad + 1)[:, None] ** 2 - dy[None, :] ** 2
-    half = np.sqrt(np.maximum(h2, 0)).astype(np.intp)
-    right_of = np.where(h2 >= 0, half + 1, 0)
-    left_of = np.where(h2 >= 0, -half, 0)
-    at = (cy[:, None] + (dy + pad)) * w + (cx + pad)[:, None]
+    rows, right_of, left_of = _span_table(pad)
+    at = (cy * w + cx + pad)[:, None] + rows * w
     flat = packed.ravel()
     s = (flat[at + right_of[r]] - flat[at + left_of[r]]).sum(axis=1)
     return s & 0xFFFF, s >> 16
@@ -94,13 +105,13 @@ def _disc_runs(B: np.ndarray, cand: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     right, so one run of columns is one run of numbers: the work is k x (rows of a disc),
     not k x region cells."""
     ny, nx = B.shape
-    cx, r2 = cand[:, :1], cand[:, 2:3] ** 2
+    cx, cy, r2 = cand[:, :1], cand[:, 1:2], cand[:, 2:3] ** 2
     # Only the rows a disc can reach: a window of 2R + 1 rows about its centre row.
     reach = int(np.ceil(cand[:, 2].max())) + 1
-    y = np.floor(cand[:, 1:2]).astype(np.intp) + np.arange(-reach, reach + 1)[None, :]
+    y = np.floor(cy).astype(np.intp) + np.arange(-reach, reach + 1)
     on_grid = (y >= 0) & (y < ny)
     y = _clamp(y, 0, ny - 1)
-    dy2 = (y - cand[:, 1:2]) ** 2
+    dy2 = (y - cy) ** 2
 
     def inside(x: np.ndarray) -> np.ndarray:
         return (x - cx) ** 2 + dy2 <= r2
@@ -113,13 +124,14 @@ def _disc_runs(B: np.ndarray, cand: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     lo += ~inside(lo)
     hi += inside(hi + 1)
     hi -= ~inside(hi)
-    # before[y, j]: region cells of row y left of column j; first[y]: number of row y's
-    # first region cell.
+    # before[y, j]: the number of the first region cell at or right of (y, j), that is
+    # the region cells of the rows below y and of row y left of column j.
     before = np.zeros((ny, nx + 1), np.intp)
     np.cumsum(B, axis=1, out=before[:, 1:])
-    first = np.concatenate([[0], np.cumsum(before[:, -1])[:-1]])
-    a = first[y] + before[y, _clamp(lo, 0, nx).astype(np.intp)]
-    b = first[y] + before[y, _clamp(hi + 1, 0, nx).astype(np.intp)]
+    before[1:] += np.cumsum(before[:-1, -1])[:, None]
+    flat, row = before.ravel(), y * (nx + 1)
+    a = flat[row + _clamp(lo, 0, nx).astype(np.intp)]
+    b = flat[row + _clamp(hi + 1, 0, nx).astype(np.intp)]
     b = np.where(on_grid, np.maximum(a, b), a)  # rows off the grid: empty runs
     return a, b
 
