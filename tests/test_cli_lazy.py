@@ -12,9 +12,12 @@ from planner.cli import COMMANDS, build_parser
 
 pytestmark = pytest.mark.unit
 
-# planner.recording.rerun_log: the recorder's own module (45 ms), for runs that record.
+# planner.recording.rerun_log: the recorder's own module (45 ms), for runs that record;
+# pymap3d (20 ms) for geodetic conversions; concurrent.futures (the sweep's process pool,
+# 20 ms with multiprocessing) for compare.
 HEAVY = ("matplotlib", "pymavlink", "mavsdk", "rerun", "dask", "distributed",
-         "scipy", "rasterio", "shapely", "planner.recording.rerun_log")
+         "scipy", "rasterio", "shapely", "planner.recording.rerun_log", "pymap3d",
+         "concurrent.futures")
 
 PROBE = """
 import sys
@@ -58,7 +61,7 @@ def test_help_loads_no_numpy_and_lists_every_command():
     assert r.stdout.strip().splitlines()[-1] == "False"
 
 
-def test_sim_loads_neither_plotting_nor_mavlink_nor_rerun_nor_scipy_nor_gis(small_config):
+def test_sim_loads_neither_plotting_nor_mavlink_nor_rerun_nor_scipy_nor_gis_nor_pools(small_config):
     r, heavy = loaded("sim", "--config", small_config)
     assert "STATUS 0" in r.stdout, r.stderr
     assert heavy == []
