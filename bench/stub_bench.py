@@ -16,6 +16,7 @@ import time
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
+from planner.scenario.schema import World  # noqa: E402
 from sim_stub.testing import StubProcess  # noqa: E402
 
 M = mavutil.mavlink
@@ -40,11 +41,15 @@ def _connect(stub: StubProcess, n: int) -> list:
 
 
 def _mission(c, lat: float, lon: float, legs: int = 40, speed_cm_s: float = 1000) -> None:
-    """Home, take-off, then legs back and forth across the field; arm and start."""
+    """Home, take-off, then legs back and forth between two points of the default domain
+    (its side is 200 m from the default origin: the stub refuses items outside it and
+    its margin); arm and start."""
     c.mav.param_set_send(c.target_system, 1, b"WPNAV_SPEED", speed_cm_s, M.MAV_PARAM_TYPE_REAL32)
+    lat0, lon0, _ = World().origin
+    ends = [(lat0 + 5e-4, lon0 + 5e-4), (lat0 + 1.3e-3, lon0 + 1.6e-3)]  # 134 m apart
     items = [(0, 16, lat, lon, 584.0), (3, 22, 0.0, 0.0, 10.0)]
     for k in range(legs):
-        items.append((3, 16, lat + (1e-3 if k % 2 else 2e-4), lon + 1e-3, 12.0))
+        items.append((3, 16, *ends[k % 2], 12.0))
     c.mav.mission_count_send(c.target_system, 1, len(items), 0)
     while True:
         m = c.recv_match(type=["MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK"],
@@ -52,10 +57,21 @@ def _mission(c, lat: float, lon: float, legs: int = 40, speed_cm_s: float = 1000
         if m is None:
             raise RuntimeError("mission upload stalled")
         if m.get_type() == "MISSION_ACK":
+            # ArduPilot answers an item it did not expect (ours to a request it repeated
+            # on its timer, which runs on simulated time) with INVALID_SEQUENCE, and the
+            # upload goes on.
+            if m.type == M.MAV_MISSION_INVALID_SEQUENCE:
+                continue
+            if m.type != M.MAV_MISSION_ACCEPTED:
+                raise RuntimeError(f"mission refused: MISSION_ACK type {m.type}")
             break
         frame, cmd, la, lo, z = items[m.seq]
         c.mav.mission_item_int_send(c.target_system, 1, m.seq, frame, cmd, int(m.seq == 0), 1,
                                     0, 0, 0, 0, round(la * 1e7), round(lo * 1e7), z, 0)
+    # Then telemetry, as a ground station asks for it: ArduPilot streams nothing but its
+    # heartbeat until a link asks (its SRn_ groups). Asked after the upload, so that the
+    # streams of a fast-forwarded vehicle do not bury its mission requests.
+    c.mav.request_data_stream_send(c.target_system, 1, M.MAV_DATA_STREAM_ALL, 10, 1)
     c.recv_match(type="GPS_RAW_INT", condition="GPS_RAW_INT.fix_type>=3", blocking=True,
                  timeout=10)
     c.mav.command_long_send(c.target_system, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0,
@@ -93,8 +109,9 @@ def fleet_50(seconds: float = 10.0) -> tuple[float, float]:
     return count / wall, cpu / wall
 
 
-def keeps_step(speedup: float, vehicles: int = 4, seconds: float = 3.0) -> float:
-    """Achieved simulated/wall rate for `vehicles` flying vehicles at `speedup`."""
+def keeps_step(speedup: float, vehicles: int = 4, seconds: float = 8.0) -> float:
+    """Achieved simulated/wall rate for `vehicles` flying vehicles at `speedup`, over the
+    stub's `seconds` of wall time: connecting and uploading take the first 1-3 of them."""
     stub = StubProcess("--speedup", str(speedup), "--gps-delay", "0",
                        "--duration", str(seconds), vehicles=vehicles)
     try:
