@@ -56,6 +56,39 @@ def test_paper_field_is_covered():
     assert np.all((circles[:, 2] >= 0.05 - 0.01) & (circles[:, 2] <= 0.15 + 0.01))
 
 
+def test_a_region_is_searched_on_its_own():
+    """A circle gets no votes from the edges of another region: a region's circles are
+    the same beside another region as alone, once they are far enough apart not to be
+    one region (the blur's reach)."""
+    left = disc_image(100, [(30, 50, 12)])
+    right = disc_image(100, [(57, 47, 9), (63, 62, 7)])  # 6 cells from the left one
+    both = detect_circles(left | right, EXTENT, 0.05, 0.15)
+    alone = np.concatenate([detect_circles(left, EXTENT, 0.05, 0.15),
+                            detect_circles(right, EXTENT, 0.05, 0.15)])
+    key = np.lexsort(both.T)
+    np.testing.assert_array_equal(both[key], alone[np.lexsort(alone.T)])
+
+
+def test_the_memo_changes_nothing_and_keeps_unchanged_regions():
+    """With a memo kept from call to call, the circles are those without it; a region
+    whose cells did not change keeps its candidates, and one that changed is searched
+    again."""
+    T = grid_points((0, 1), (0, 1), 100)
+    B = high_intensity_map(paper(T), (100, 100), 1.0)
+    edge = B.copy()
+    edge[60:, :] = False  # of the field's three regions (rows 0-14, 36-63, 85-99), the
+    assert edge.sum() < B.sum()  # middle one shrinks and the top one goes
+    memo: dict = {}
+    kept = []
+    for m in (B, B, edge):
+        before = dict(memo)
+        np.testing.assert_array_equal(detect_circles(m, EXTENT, 0.05, 0.15, memo=memo),
+                                      detect_circles(m, EXTENT, 0.05, 0.15))
+        kept.append(sum(memo[k] is before.get(k) for k in memo))
+    assert kept == [0, 3, 1]  # the same map again: nothing searched; then one kept
+    assert len(memo) == 2  # the last map's regions only
+
+
 def test_lower_sensitivity_finds_fewer_circles():
     T = grid_points((0, 1), (0, 1), 100)
     B = high_intensity_map(paper(T), (100, 100), 1.0)
@@ -92,30 +125,36 @@ def _brute_counts(B, c):
     return np.array(area), np.array(outside)
 
 
-def _lazy_greedy_reference(member, min_gain):
-    """The plain lazy greedy: recount a candidate's gain each time it is popped."""
-    import heapq
-
+def _greedy_reference(member, min_gain):
+    """The plain greedy on a boolean membership matrix: each round, the first candidate
+    of the most uncovered cells, until none adds min_gain."""
     covered = np.zeros(member.shape[1], dtype=bool)
-    heap = [(-int(g), k) for k, g in enumerate(member.sum(axis=1))]
-    heapq.heapify(heap)
     chosen = []
-    while heap:
-        _, k = heapq.heappop(heap)
-        gain = int(np.count_nonzero(member[k] & ~covered))
-        if gain < min_gain:
-            continue
-        if heap and gain < -heap[0][0]:
-            heapq.heappush(heap, (-gain, k))
-            continue
+    while True:
+        gains = (member & ~covered).sum(axis=1)
+        k = int(np.argmax(gains))
+        if gains[k] < min_gain:
+            return chosen
         chosen.append(k)
         covered |= member[k]
-    return chosen
+
+
+def _unpack_masks(B, top, masks):
+    """Per candidate, the grid cells its row masks hold, as a boolean image."""
+    ny, nx = B.shape
+    bits = np.unpackbits(masks.view(np.uint8), axis=-1, bitorder="little")
+    bits = bits.reshape(masks.shape[0], masks.shape[1], -1)[:, :, :nx].astype(bool)
+    member = np.zeros((len(top), ny, nx), dtype=bool)
+    for k in range(len(top)):
+        for j in range(masks.shape[1]):
+            if 0 <= top[k] + j < ny:  # rows off the grid hold nothing
+                member[k, top[k] + j] = bits[k, j]
+    return member
 
 
 @pytest.mark.parametrize("seed", range(6))
 def test_fast_counts_members_and_cover_match_the_direct_computation(seed):
-    from planner.core.hotspots import _disc_runs, _greedy_cover, _outside_counts
+    from planner.core.hotspots import _disc_masks, _greedy_cover, _outside_counts
 
     rng = np.random.default_rng(seed)
     n = int(rng.integers(20, 90))
@@ -132,13 +171,11 @@ def test_fast_counts_members_and_cover_match_the_direct_computation(seed):
     ref_area, ref_outside = _brute_counts(B, c)
     np.testing.assert_array_equal(area, ref_area)
     np.testing.assert_array_equal(outside, ref_outside)
-    ry, rx = np.nonzero(B)
-    direct = (rx[None, :] - c[:, :1]) ** 2 + (ry[None, :] - c[:, 1:2]) ** 2 <= c[:, 2:3] ** 2
-    a, b = _disc_runs(B, c)
-    member = np.zeros_like(direct)
-    for k in range(len(c)):
-        for lo, hi in zip(a[k], b[k], strict=True):
-            member[k, lo:hi] = True
-    np.testing.assert_array_equal(member, direct)
+    yy, xx = np.mgrid[0:n, 0:n]
+    direct = ((xx[None] - c[:, 0, None, None]) ** 2 + (yy[None] - c[:, 1, None, None]) ** 2
+              <= c[:, 2, None, None] ** 2)
+    top, masks = _disc_masks(B, c)
+    np.testing.assert_array_equal(_unpack_masks(B, top, masks), direct)
     for min_gain in (1, 3, 10):
-        assert _greedy_cover(a, b, min_gain) == _lazy_greedy_reference(direct, min_gain)
+        assert _greedy_cover(B, top, masks, min_gain) == _greedy_reference(direct[:, B],
+                                                                             min_gain)

@@ -147,6 +147,7 @@ class AgentState:
     safety: IncrementalGP | None = None
     sentinels: list[tuple[float, float, float]] = field(default_factory=list)
     vias: dict[bytes, np.ndarray] = field(default_factory=dict)  # nofly.leg_vias' cache
+    hough: dict = field(default_factory=dict)  # hotspots.detect_circles' memo
 
     @property
     def mean(self) -> np.ndarray:
@@ -276,7 +277,7 @@ def update_map(state: AgentState) -> None:
         return
     if state.binary_map is None or not np.array_equal(new_map, state.binary_map):
         state.circles = hotspots.detect_circles(
-            new_map, cfg.extent, cfg.r_min, cfg.r_max, cfg.sensitivity
+            new_map, cfg.extent, cfg.r_min, cfg.r_max, cfg.sensitivity, memo=state.hough
         )
     state.binary_map = new_map
 

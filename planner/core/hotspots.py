@@ -17,7 +17,11 @@ that gets any vote, so the overlapping circles tile the whole region. OpenCV's
 * `minDist = 2` pixels, so near-duplicate centres survive, as with MATLAB at s = 1;
 * the map is reflected by r_max pixels at the border first, so a region cut by the
   domain edge is seen as the half of a blob it is, and lightly blurred so that the
-  gradient directions of a binary image are meaningful.
+  gradient directions of a binary image are meaningful;
+* each hot region (cells closer than the blur's reach count as one) is searched in an
+  image of its own, so that a circle gets no votes from another region's edges. A
+  caller that keeps a `memo` (an agent does) has a region unchanged since its last map
+  keep its candidates: between two steps most regions are.
 
 Maps larger than `MAX_DETECT_SIDE` cells a side are first reduced (area averaging) to
 that size: radii of at least a few cells need no finer grid, and the Hough transform's
@@ -25,8 +29,10 @@ cost grows with the image and the radius range in pixels.
 
 Because s = 1 yields many overlapping candidates, we then do what MATLAB's metric-based
 ranking does implicitly: keep candidates with at most `max_spill` of their disc outside
-the region, and choose among them greedily (lazy greedy set cover) the ones that add
-the most uncovered region, until a circle adds fewer than `min_gain` cells.
+the region, and choose among them greedily (greedy set cover) the ones that add
+the most uncovered region (of equal gains, the one of least spill), until a circle adds
+fewer than `min_gain` cells. The discs are bit masks of grid rows, so that each round
+of the greedy counts every candidate's gain in a few array operations.
 
 `coverage` measures the result: the share of the region inside some circle, and the
 share of the circles' area (their union, on the grid) that lies outside the region.
@@ -35,7 +41,6 @@ share of the circles' area (their union, on the grid) that lies outside the regi
 from __future__ import annotations
 
 import functools
-import heapq
 
 import numpy as np
 
@@ -93,88 +98,117 @@ def _outside_counts(B: np.ndarray, circles_px: np.ndarray) -> tuple[np.ndarray, 
     rows, right_of, left_of = _span_table(pad)
     at = (cy * w + cx + pad)[:, None] + rows * w
     flat = packed.ravel()
-    s = (flat[at + right_of[r]] - flat[at + left_of[r]]).sum(axis=1)
+    s = (flat.take(at + right_of[r]) - flat.take(at + left_of[r])).sum(axis=1)
     return s & 0xFFFF, s >> 16
 
 
-def _disc_runs(B: np.ndarray, cand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The region cells (numbered in np.nonzero order) inside each candidate disc, by the
-    test (x - cx)^2 + (y - cy)^2 <= r^2, as runs: candidate k holds the cells numbered
-    a[k, j] <= i < b[k, j], one run j per grid row of a window about its centre. A disc
-    meets each row in one run of columns, and a row's region cells are numbered left to
-    right, so one run of columns is one run of numbers: the work is k x (rows of a disc),
-    not k x region cells."""
+# Bits per word of the disc masks: a grid row of nx cells is ceil(nx / 64) words.
+_WORD = 64
+# _PREFIX[t]: the word whose low t bits are set.
+_PREFIX = np.array([(1 << t) - 1 for t in range(_WORD + 1)], dtype=np.uint64)
+
+
+def _row_bits(B: np.ndarray, above: int, below: int) -> np.ndarray:
+    """The map as bits, one row of words per grid row (cell x of a row is bit x % 64 of
+    word x // 64), between `above` and `below` rows of zeros for rows off the grid."""
     ny, nx = B.shape
+    padded = np.zeros((above + ny + below, -(-nx // _WORD) * _WORD), bool)
+    padded[above:above + ny, :nx] = B
+    return np.packbits(padded, axis=1, bitorder="little").view(np.uint64)
+
+
+def _disc_masks(B: np.ndarray, cand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The grid cells inside each candidate disc, by the test
+    (x - cx)^2 + (y - cy)^2 <= r^2, as bit masks of the rows they meet: candidate k
+    holds, in grid row top[k] + j, the cells whose bits are set in masks[k, j] (in
+    `_row_bits`'s layout; a row off the grid holds nothing, whatever its mask). A disc
+    meets each row in one run of columns, so the work is k x (rows of a disc), not
+    k x cells. Returns (top, masks)."""
+    nx = B.shape[1]
     cx, cy, r2 = cand[:, :1], cand[:, 1:2], cand[:, 2:3] ** 2
     # Only the rows a disc can reach: a window of 2R + 1 rows about its centre row.
     reach = int(np.ceil(cand[:, 2].max())) + 1
-    y = np.floor(cy).astype(np.intp) + np.arange(-reach, reach + 1)
-    on_grid = (y >= 0) & (y < ny)
-    y = _clamp(y, 0, ny - 1)
-    dy2 = (y - cy) ** 2
-
-    def inside(x: np.ndarray) -> np.ndarray:
-        return (x - cx) ** 2 + dy2 <= r2
-
-    h = np.sqrt(np.maximum(r2 - dy2, 0.0))
-    lo, hi = np.ceil(cx - h), np.floor(cx + h)
-    # The square root can be off by a cell where the test sits on the boundary: settle
-    # each end with the test itself (inside a row the test is monotone in |x - cx|).
-    lo -= inside(lo - 1)
-    lo += ~inside(lo)
-    hi += inside(hi + 1)
-    hi -= ~inside(hi)
-    # before[y, j]: the number of the first region cell at or right of (y, j), that is
-    # the region cells of the rows below y and of row y left of column j.
-    before = np.zeros((ny, nx + 1), np.intp)
-    np.cumsum(B, axis=1, out=before[:, 1:])
-    before[1:] += np.cumsum(before[:-1, -1])[:, None]
-    flat, row = before.ravel(), y * (nx + 1)
-    a = flat[row + _clamp(lo, 0, nx).astype(np.intp)]
-    b = flat[row + _clamp(hi + 1, 0, nx).astype(np.intp)]
-    b = np.where(on_grid, np.maximum(a, b), a)  # rows off the grid: empty runs
-    return a, b
+    top = np.floor(cand[:, 1]).astype(np.intp) - reach
+    dy2 = (top[:, None] + np.arange(2 * reach + 1) - cy) ** 2
+    # The run of a row from the square root. Where the test sits exactly on the boundary
+    # (the 3-4-5 cells of a whole-cell centre, say), both sides are exact; elsewhere they
+    # could part only for a cell within rounding error (1e-13 cells) of the circle.
+    d2 = r2 - dy2
+    h = np.sqrt(np.maximum(d2, 0.0))
+    lo, hi = np.ceil(cx - h), np.where(d2 >= 0, np.floor(cx + h), -1.0)  # -1: no run
+    # Per word, the run's first bit and one past its last, clipped to the word: the
+    # mask is the bits below the second and not below the first (none when empty).
+    # Words come first here and last in the result: numpy is slow on a short last axis.
+    start = np.arange(0, nx, _WORD)[:, None, None]
+    first = _clamp(lo.astype(np.intp) - start, 0, _WORD)
+    stop = _clamp(hi.astype(np.intp) + 1 - start, 0, _WORD)
+    return top, np.stack(tuple(_PREFIX.take(stop) & ~_PREFIX.take(first)), axis=-1)
 
 
-def _greedy_cover(a: np.ndarray, b: np.ndarray, min_gain: int) -> list[int]:
-    """Lazy greedy set cover of the region cells by the candidate discs given as runs
-    (`_disc_runs`): the indices of the candidates chosen, each the one that adds the most
-    uncovered cells, until none adds `min_gain`.
+def _greedy_cover(B: np.ndarray, top: np.ndarray, masks: np.ndarray, min_gain: int) -> list[int]:
+    """Greedy set cover of the region cells of `B` by the candidate discs given as row
+    masks (`_disc_masks`): the indices of the candidates chosen, each the one that adds
+    the most uncovered cells (the first of them on a tie), until none adds `min_gain`.
 
-    A candidate's gain only shrinks as others are chosen, so a heap of stale upper bounds
-    finds the best without recounting every candidate. Between two choices nothing is
-    covered, so each round recounts every candidate at once (prefix sums of the
-    uncovered cells, summed over runs) and the heap then runs on those counts alone: the
-    same choices as recounting on each pop."""
-    uncovered = np.ones(int(b.max(initial=0)), np.intp)
-    count = np.zeros(len(uncovered) + 1, np.intp)
-
-    def gains() -> list[int]:
-        np.cumsum(uncovered, out=count[1:])
-        return (count[b] - count[a]).sum(axis=1).tolist()
-
-    gain_of = gains()
-    heap = [(-g, k) for k, g in enumerate(gain_of)]
-    heapq.heapify(heap)
+    Each round recounts every candidate at once, as the bits set both in its masks and
+    in the uncovered rows: a few array operations on k x rows x words words, whatever
+    the size of the region. (Cells off the grid are never in the region, so a mask may
+    hold them.)"""
+    k_all, height = masks.shape[:2]
+    above = max(0, -int(top.min()))
+    uncovered = _row_bits(B, above, max(0, int(top.max()) + height - B.shape[0]))
+    first = top + above  # of each window, in `uncovered`
+    rows = first[:, None] + np.arange(height)
+    # Summing each candidate's counts as a product with ones: numpy's sum of uint8 is
+    # slower, and the sums (a few thousand at most) are exact in float32.
+    ones = np.ones(masks[0].size, np.float32)
     chosen: list[int] = []
-    while heap:
-        while heap:
-            _, k = heapq.heappop(heap)
-            gain = gain_of[k]
-            if gain < min_gain:
-                continue
-            if heap and gain < -heap[0][0]:
-                heapq.heappush(heap, (-gain, k))
-                continue
-            break
-        else:
-            break
+    while True:
+        hits = uncovered.take(rows, axis=0) & masks
+        gain = np.bitwise_count(hits).reshape(k_all, -1).astype(np.float32) @ ones
+        k = int(gain.argmax())
+        if gain[k] < min_gain:
+            return chosen
         chosen.append(k)
-        for lo, hi in zip(a[k].tolist(), b[k].tolist(), strict=True):
-            if hi > lo:
-                uncovered[lo:hi] = 0
-        gain_of = gains()
-    return chosen
+        # Rows off the grid are zeros, and ANDing keeps them so.
+        uncovered[first[k]:first[k] + height] &= ~masks[k]
+
+
+def _regions(cv2, B: np.ndarray, pad: int) -> list[tuple[int, int, np.ndarray]]:
+    """The hot regions of `B`, each as the image the Hough transform searches: the map
+    reflected by `pad` cells at the border (see the module docstring), with only this
+    region's cells set, cropped to them widened by `pad`; as (x0, y0, image), (x0, y0)
+    being the crop's corner in the reflected map. Cells closer than the blur's reach
+    (two cells) count as one region, as the blur would join their edges anyway."""
+    u8 = B.view(np.uint8)
+    image = cv2.copyMakeBorder(u8 * np.uint8(255), pad, pad, pad, pad, cv2.BORDER_REFLECT)
+    n, labels = cv2.connectedComponents(cv2.dilate(u8, np.ones((5, 5), np.uint8)),
+                                        connectivity=8, ltype=cv2.CV_16U)
+    if n <= 2:
+        return [(0, 0, image)]
+    labels = cv2.copyMakeBorder(labels, pad, pad, pad, pad, cv2.BORDER_REFLECT)
+    out = []
+    for i in range(1, n):
+        mine = (labels == i).view(np.uint8)
+        x, y, w, h = cv2.boundingRect(mine)
+        x0, y0 = max(0, x - pad), max(0, y - pad)
+        win = (slice(y0, y + h + pad), slice(x0, x + w + pad))
+        out.append((x0, y0, image[win] * mine[win]))
+    return out
+
+
+def _hough(cv2, image: np.ndarray, corner: tuple[int, int], r_lo: int, r_hi: int,
+           param2: int) -> np.ndarray:
+    """Candidate circles (x, y, r) found in `image`, in pixels of the map (float64):
+    `corner` is where the image's pixel (0, 0) lies in the map. The image is blurred
+    first so that the gradient directions of a binary image are meaningful."""
+    found = cv2.HoughCircles(
+        cv2.GaussianBlur(image, (5, 5), 1.0), cv2.HOUGH_GRADIENT, dp=1, minDist=2,
+        param1=100, param2=param2, minRadius=r_lo, maxRadius=r_hi,
+    )
+    if found is None:
+        return np.zeros((0, 3))
+    return found[0] + np.array([corner[0], corner[1], 0.0])
 
 
 def detect_circles(
@@ -185,10 +219,16 @@ def detect_circles(
     sensitivity: float = 1.0,
     max_spill: float = 0.1,
     min_gain: int = 3,
+    memo: dict | None = None,
 ) -> np.ndarray:
     """Eq. 9: circles approximating the True regions of `binary_map`.
 
     Returns an array (k, 3) of (x, y, r) in domain units; k = 0 for an empty map.
+
+    `memo`, if given, is a dict that the caller keeps from one call to the next (an
+    agent's, say): a hot region whose image is unchanged since the last call keeps its
+    Hough candidates instead of being searched again. The circles are the same with or
+    without it; it holds only the last call's regions.
     """
     import cv2  # here, not at the top: a planner process starts talking to its vehicle
     # before it needs OpenCV (40 ms of imports)
@@ -206,31 +246,37 @@ def detect_circles(
     r_hi = max(r_lo + 1, int(round(r_max / cell)))
     param2 = 1 + int(round((1.0 - sensitivity) * 2 * np.pi * r_lo))
 
-    img = cv2.copyMakeBorder(
-        B.astype(np.uint8) * 255, r_hi, r_hi, r_hi, r_hi, cv2.BORDER_REFLECT
-    )
-    img = cv2.GaussianBlur(img, (5, 5), 1.0)
-    found = cv2.HoughCircles(
-        img, cv2.HOUGH_GRADIENT, dp=1, minDist=2, param1=100, param2=param2,
-        minRadius=r_lo, maxRadius=r_hi,
-    )
-    if found is None:
-        return np.zeros((0, 3))
-    cand = found[0].astype(float)
-    cand[:, :2] -= r_hi
-
-    # Keep candidates that stay mostly inside the region.
-    area, outside = _outside_counts(B, cand)
-    cand = cand[(area > 0) & (outside <= max_spill * area)]
+    # Each hot region is searched on its own, so that a circle gets no votes from the
+    # edges of another region.
+    found, searched = [], {}
+    for x0, y0, image in _regions(cv2, B, r_hi):
+        if memo is None:
+            found.append(_hough(cv2, image, (x0 - r_hi, y0 - r_hi), r_lo, r_hi, param2))
+            continue
+        key = (x0, y0, image.shape, image.tobytes(), r_lo, r_hi, param2)
+        c = memo.get(key)
+        searched[key] = c if c is not None else _hough(
+            cv2, image, (x0 - r_hi, y0 - r_hi), r_lo, r_hi, param2)
+        found.append(searched[key])
+    if memo is not None:
+        memo.clear()
+        memo.update(searched)
+    cand = np.concatenate(found) if len(found) > 1 else found[0]
     if len(cand) == 0:
         return np.zeros((0, 3))
 
-    chosen = _greedy_cover(*_disc_runs(B, cand), min_gain)
+    # Keep candidates that stay mostly inside the region, the least spill first: the
+    # greedy takes the first of equal gains.
+    area, outside = _outside_counts(B, cand)
+    keep = (area > 0) & (outside <= max_spill * area)
+    if not keep.any():
+        return np.zeros((0, 3))
+    cand = cand[keep][np.argsort(outside[keep] / area[keep], kind="stable")]
 
-    px = cand[chosen]
-    return np.column_stack([
-        extent[0] + px[:, 0] * dx, extent[2] + px[:, 1] * dy, px[:, 2] * cell
-    ]) if chosen else np.zeros((0, 3))
+    chosen = _greedy_cover(B, *_disc_masks(B, cand), min_gain)
+    if not chosen:
+        return np.zeros((0, 3))
+    return cand[chosen] * np.array([dx, dy, cell]) + np.array([extent[0], extent[2], 0.0])
 
 
 def inside_any(points: np.ndarray, circles: np.ndarray) -> np.ndarray:
