@@ -162,16 +162,18 @@ def _greedy_cover(B: np.ndarray, top: np.ndarray, masks: np.ndarray, min_gain: i
     # Summing each candidate's counts as a product with ones: numpy's sum of uint8 is
     # slower, and the sums (a few thousand at most) are exact in float32.
     ones = np.ones(masks[0].size, np.float32)
+    outside = ~masks
     chosen: list[int] = []
     while True:
-        hits = uncovered.take(rows, axis=0) & masks
+        hits = uncovered.take(rows, axis=0)
+        hits &= masks
         gain = np.bitwise_count(hits).reshape(k_all, -1).astype(np.float32) @ ones
         k = int(gain.argmax())
         if gain[k] < min_gain:
             return chosen
         chosen.append(k)
         # Rows off the grid are zeros, and ANDing keeps them so.
-        uncovered[first[k]:first[k] + height] &= ~masks[k]
+        uncovered[first[k]:first[k] + height] &= outside[k]
 
 
 def _regions(cv2, B: np.ndarray, pad: int) -> list[tuple[int, int, np.ndarray]]:
