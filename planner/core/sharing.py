@@ -84,16 +84,22 @@ def grid_interpolator(values: np.ndarray, shape: tuple[int, int],
     xs = np.linspace(extent[0], extent[1], shape[1])
     ys = np.linspace(extent[2], extent[3], shape[0])
 
-    def cell(axis: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        i = np.clip(np.searchsorted(axis, q) - 1, 0, len(axis) - 2)
+    def cell(axis: np.ndarray, q):
+        i = np.minimum(np.maximum(np.searchsorted(axis, q) - 1, 0), len(axis) - 2)
         return i, (q - axis[i]) / (axis[i + 1] - axis[i])
 
-    def f(p: np.ndarray) -> np.ndarray:
-        p = np.asarray(p, dtype=float).reshape(-1, 2)
-        i, tx = cell(xs, p[:, 0])
-        j, ty = cell(ys, p[:, 1])
+    def bilinear(qx, qy):
+        i, tx = cell(xs, qx)
+        j, ty = cell(ys, qy)
         low = v[j, i] * (1 - tx) + v[j, i + 1] * tx
         high = v[j + 1, i] * (1 - tx) + v[j + 1, i + 1] * tx
         return low * (1 - ty) + high * ty
+
+    def f(p: np.ndarray) -> np.ndarray:
+        p = np.asarray(p, dtype=float).reshape(-1, 2)
+        if len(p) == 1:  # the GP asks for one point per measurement: numpy's scalars are
+            # several times faster than its arrays of one, with the same arithmetic
+            return np.array([bilinear(p[0, 0], p[0, 1])])
+        return bilinear(p[:, 0], p[:, 1])
 
     return f
