@@ -145,6 +145,9 @@ def test_grid_interpolator_is_scipys_bilinear_and_exact_on_nodes(shape, extent):
     np.testing.assert_allclose(f(pts), ref(pts[:, ::-1]), rtol=0, atol=1e-10)
     nodes = np.column_stack([np.tile(xs, shape[0]), np.repeat(ys, shape[1])])
     np.testing.assert_array_equal(f(nodes), values.ravel())
+    # One point at a time (as the GP asks) gives the very values of the whole batch.
+    one_by_one = np.concatenate([f(p) for p in np.vstack([pts, nodes])[:, None, :]])
+    np.testing.assert_array_equal(one_by_one, np.concatenate([f(pts), f(nodes)]))
 
 
 def test_every_method_the_schema_accepts_is_registered():
