@@ -108,11 +108,14 @@ def _alive(s: StubProcess) -> None:
 
     A fuzzed MISSION_COUNT may have left an upload open for the fuzzing peer. Like
     ArduPilot, the stub then refuses other clients (MAV_MISSION_DENIED) until that
-    upload times out, so the client waits that long, and no longer."""
+    upload times out, so the client waits that long, and no longer. A fuzzed
+    SET_MESSAGE_INTERVAL may have turned the HEARTBEAT stream off, as that command may:
+    the client sets it back to its default first, so that the stream is what is checked."""
     assert s.proc.poll() is None, "".join(s.lines)
     v = Vehicle.connect(f"udpout:127.0.0.1:{s.port}", 1, 5, rates_hz={})
     deadline = time.monotonic() + ARDUPILOT.upload_timeout_s + 2.0
     try:
+        v.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_HEARTBEAT, 0)
         while True:
             try:
                 v.download_mission(timeout=1.0)
