@@ -71,6 +71,9 @@ def add_parser(sub) -> None:
     p.add_argument("--prearm-delay", type=float, default=3.0,
                    help="simulated seconds from home to passing the pre-arm checks "
                         "(default 3; ArduCopter SITL: about 21 in GUIDED)")
+    p.add_argument("--upload-timeout", type=float, default=None, metavar="S",
+                   help="wall seconds without a mission item before an open upload is "
+                        "given up (default: the personality's, ArduPilot 8, PX4 5)")
     p.add_argument("--step", type=float, default=0.02,
                    help="physics step in simulated seconds (default 0.02)")
     p.add_argument("--truth-log", default=None, metavar="FILE",
@@ -117,6 +120,8 @@ def build(args) -> tuple[list[SimVehicle], TruthLog | None]:
            args.home_delay, args.prearm_delay) < 0 or args.rate <= 0:
         raise GphtError("--latency, --jitter, --rate, --sensor-rate and the delays must "
                         "be positive")
+    if args.upload_timeout is not None and args.upload_timeout <= 0:
+        raise GphtError(f"--upload-timeout: must be > 0, got {args.upload_timeout:g}")
     s = _scenario(args)
     n = s.scenario.agents
     if not 1 <= n <= 250:
@@ -131,7 +136,7 @@ def build(args) -> tuple[list[SimVehicle], TruthLog | None]:
         sensor_name=vt.sensor_name, sensor_noise=vt.sensor_noise,
         gps_delay_s=args.gps_delay, home_delay_s=args.home_delay,
         prearm_delay_s=args.prearm_delay, max_alt_m=w.max_altitude_m,
-        fence_margin_m=w.fence_margin_m,
+        fence_margin_m=w.fence_margin_m, upload_timeout_s=args.upload_timeout,
     )
     out = _parse_out(args.out) if args.out else None
     # Read before any port is opened; the key stays in memory, never printed.

@@ -147,6 +147,7 @@ class MissionServer:
         text: Callable[..., None],
         on_reject: Callable[[], None] | None = None,
         fence: Geofence | None = None,
+        upload_timeout_s: float | None = None,
     ) -> None:
         self.mav = mav
         self.fence = fence  # None: the FENCE type is answered UNSUPPORTED
@@ -154,6 +155,9 @@ class MissionServer:
         self.vehicle = vehicle
         self.p = vehicle.personality
         self.ardupilot = self.p is pm.ARDUPILOT
+        # wall seconds without an item before an open upload is given up
+        self.upload_timeout_s = (self.p.upload_timeout_s if upload_timeout_s is None
+                                 else upload_timeout_s)
         self.checker = checker
         self.home_item = home_item
         self.on_change = on_change  # the current item or the mission changed
@@ -418,7 +422,7 @@ class MissionServer:
         up = self.upload
         if up is None:
             return
-        if now - up.last_rx >= self.p.upload_timeout_s:
+        if now - up.last_rx >= self.upload_timeout_s:
             self.upload = None
             if self.ardupilot:
                 self._ack(up.peer, mavlink.MAV_MISSION_OPERATION_CANCELLED, up.mission_type)

@@ -80,6 +80,7 @@ class StubConfig:
     prearm_delay_s: float = 3.0  # from home to armable (ArduCopter SITL: about 21 s)
     max_alt_m: float = 120.0
     fence_margin_m: float = 20.0
+    upload_timeout_s: float | None = None  # None: the personality's (ArduCopter 8 s)
 
 
 def _int(x: float, default: int = 0) -> int:
@@ -119,6 +120,7 @@ class SimVehicle:
         self.missions = MissionServer(
             self.mav, vehicle, self.checker, self._home_item, self._mission_changed,
             self.text, on_reject=self._count_mission_reject, fence=self.fence,
+            upload_timeout_s=cfg.upload_timeout_s,
         )
         lat, lon, _ = geo.to_geodetic(*geo.from_enu(*vehicle.home), 0.0)
         self.home_lat, self.home_lon = float(lat), float(lon)

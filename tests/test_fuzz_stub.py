@@ -20,7 +20,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from planner.scenario import load
-from sim_stub.personality import ARDUPILOT
 from sim_stub.testing import REPO, StubProcess
 from vehicle_io.client import Vehicle
 from vehicle_io.errors import MissionRejectedError
@@ -34,6 +33,9 @@ from vehicle_io.mav import mavlink
 pytestmark = [pytest.mark.stub, pytest.mark.serial, pytest.mark.xdist_group("fuzz_stub")]
 
 CONFIG = REPO / "missions" / "paper.toml"
+# The stub gives up an upload left open after this many wall seconds (ArduPilot's 8 s
+# would be waited out twice per run, in the file's liveness checks).
+UPLOAD_TIMEOUT_S = 4.0
 EXAMPLES = 120
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, database=None,
                 suppress_health_check=list(HealthCheck))  # fmt: skip
@@ -76,7 +78,8 @@ class Sender:
 
 @pytest.fixture(scope="module")
 def stub():
-    s = StubProcess("--config", str(CONFIG), "--speedup", "5")
+    s = StubProcess("--config", str(CONFIG), "--speedup", "5",
+                    "--upload-timeout", str(UPLOAD_TIMEOUT_S))
     geo = GeoFrame.from_scenario(load(CONFIG))
     v = Vehicle.connect(f"udpout:127.0.0.1:{s.port}", 1, 10, "FIELD")
     v.takeoff(20.0)
@@ -113,7 +116,7 @@ def _alive(s: StubProcess) -> None:
     the client sets it back to its default first, so that the stream is what is checked."""
     assert s.proc.poll() is None, "".join(s.lines)
     v = Vehicle.connect(f"udpout:127.0.0.1:{s.port}", 1, 5, rates_hz={})
-    deadline = time.monotonic() + ARDUPILOT.upload_timeout_s + 2.0
+    deadline = time.monotonic() + UPLOAD_TIMEOUT_S + 2.0
     try:
         v.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_HEARTBEAT, 0)
         while True:
@@ -267,7 +270,7 @@ def test_an_upload_another_peer_left_open_is_given_up(stub):
         v.close()
     started = time.monotonic()
     _alive(stub)
-    assert time.monotonic() - started > 0.5 * ARDUPILOT.upload_timeout_s
+    assert time.monotonic() - started > 0.5 * UPLOAD_TIMEOUT_S
 
 
 def test_still_answers_after_the_fuzz(stub):
