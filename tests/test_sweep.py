@@ -170,7 +170,7 @@ def test_unreachable_scheduler_is_one_line_and_a_failure(mid_config, tmp_path):
         port = s.getsockname()[1]
     address = f"tcp://127.0.0.1:{port}"
     r = _gpht("compare", "--config", mid_config, "--seeds", 1, "--out", tmp_path / "o",
-              "--scheduler", address, timeout=120)
+              "--scheduler", address, "--scheduler-timeout", 1, timeout=120)
     assert r.returncode != 0
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and address in lines[0] and "Traceback" not in r.stderr

@@ -53,6 +53,8 @@ def add_parser(sub) -> None:
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run the jobs on the Dask cluster whose scheduler is at ADDRESS "
                         "(tcp://host:8786) instead of local processes")
+    p.add_argument("--scheduler-timeout", type=float, metavar="S",
+                   help="seconds to wait for the Dask scheduler to answer (default 10)")
     p.add_argument("--family", metavar="NAME",
                    help="run on generated fields of this family instead of the scenario's "
                         f"field ({', '.join(FAMILIES)}); reports the median and the 10th "
@@ -156,6 +158,9 @@ def _compare_one(args, config, s, out: Path) -> None:
             raise InputError(f"--methods: unknown method {m!r} (expected {', '.join(METHODS)})")
     if args.seeds < 1:
         raise InputError(f"--seeds: must be >= 1, got {args.seeds}")
+    timeout = getattr(args, "scheduler_timeout", None)
+    if timeout is not None and timeout <= 0:
+        raise InputError(f"--scheduler-timeout: must be > 0, got {timeout:g}")
     family = getattr(args, "family", None)
     if family is not None:
         _compare_family(args, s, family, methods, out)
@@ -204,12 +209,14 @@ def _sweep(args, label: str, jobs: list[tuple[Scenario, int, str]], names: list[
     # load its process pool (20 ms).
     from planner.cli import sweep
 
+    timeout = getattr(args, "scheduler_timeout", None)
     with Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), transient=True) as bar:
         task = bar.add_task("runs", total=len(jobs))
         return sweep.run(fn, jobs, out / "jobs", names=names, workers=args.jobs,
                          fingerprint=sweep.code_fingerprint(),
                          scheduler=getattr(args, "scheduler", None),
+                         connect_timeout=sweep.CONNECT_TIMEOUT_S if timeout is None else timeout,
                          on_result=lambda: bar.advance(task))
 
 

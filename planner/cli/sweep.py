@@ -84,6 +84,7 @@ def run(
     fingerprint: str = "",
     workers: int = 1,
     scheduler: str | None = None,
+    connect_timeout: float = CONNECT_TIMEOUT_S,
     on_result: Callable[[], None] | None = None,
 ) -> list[Any]:
     """Results of `fn(job)` for each job, in order; `names[i]` names job i's file."""
@@ -110,7 +111,7 @@ def run(
             on_result()
 
     if scheduler and todo:
-        _on_dask(fn, jobs, todo, keys, names, scheduler, arrived)
+        _on_dask(fn, jobs, todo, keys, names, scheduler, arrived, connect_timeout)
     elif workers > 1 and len(todo) > 1:
         with ProcessPoolExecutor(max_workers=min(workers, len(todo))) as pool:
             futures = {pool.submit(fn, jobs[i]): i for i in todo}
@@ -142,11 +143,12 @@ def connect(address: str, timeout: float = CONNECT_TIMEOUT_S):
                         f"({reason})") from None
 
 
-def _on_dask(fn, jobs, todo, keys, names, address, arrived) -> None:
+def _on_dask(fn, jobs, todo, keys, names, address, arrived,
+             timeout: float = CONNECT_TIMEOUT_S) -> None:
     from distributed import as_completed as dask_completed
     from distributed.scheduler import KilledWorker
 
-    client = connect(address)
+    client = connect(address, timeout)
     try:
         # A key per job's inputs: two sweeps asking for the same job share its result.
         futures = {client.submit(fn, jobs[i], key=f"gpht-{names[i]}-{keys[i][:16]}",
