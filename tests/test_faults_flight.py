@@ -179,12 +179,13 @@ def test_planner_killed_and_restarted_resumes_and_finishes(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
 
 
-def fly_through_proxy(tmp_path: Path, after: int, fault) -> Path:
-    """Fly agent 1 of a one-vehicle scenario through a `Proxy`; once `after` measurements
-    are stored, call `fault(proxy)`; the planner must then finish with status 0."""
+def fly_through_proxy(tmp_path: Path, after: int, fault, speedup: float) -> Path:
+    """Fly agent 1 of a one-vehicle scenario through a `Proxy` at `speedup`; once `after`
+    measurements are stored, call `fault(proxy)`; the planner must then finish with
+    status 0."""
     cfg = config(tmp_path)
     out = tmp_path / "run"
-    stub = StubProcess("--config", str(cfg), "--speedup", "10", vehicles=1)
+    stub = StubProcess("--config", str(cfg), "--speedup", str(speedup), vehicles=1)
     proxy = Proxy(stub.port)
     p = None
     try:
@@ -211,7 +212,9 @@ def test_link_silent_for_ten_seconds_then_back(tmp_path):
         during.append(len(own_measurements(tmp_path / "run" / "agent-1.sqlite", 1)))
         proxy.silent = False
 
-    out = fly_through_proxy(tmp_path, 4, outage)
+    # At 15 the vehicle flies on through 150 s of its mission unheard and is still in it
+    # when the link comes back (at 20 it would have finished it).
+    out = fly_through_proxy(tmp_path, 2, outage, speedup=15)
     assert during[0] < 20
     assert_complete_once(out, 1)
     texts = [t for k, t in events(out / "agent-1.sqlite") if k == "link"]
@@ -229,7 +232,8 @@ def test_vehicle_reboot_mid_mission(tmp_path):
                                       1, 0, 0, 0, 0, 20190226, 0)
         proxy.inject(msg.pack(mav))
 
-    out = fly_through_proxy(tmp_path, 5, reboot)
+    # At 30, as the killed planner's flight: the reboot comes at once, mid-mission.
+    out = fly_through_proxy(tmp_path, 5, reboot, speedup=30)
     assert_complete_once(out, 1)
     kinds = [k for k, _ in events(out / "agent-1.sqlite")]
     assert "reboot" in kinds
