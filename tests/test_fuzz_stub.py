@@ -27,10 +27,7 @@ from vehicle_io.geodesy import GeoFrame
 from vehicle_io.mav import mavlink
 
 # Its last test reads the counters the fuzz tests before it left on one stub: one worker.
-# Serial: the file's liveness checks want a heartbeat within 2 s of a shared stub, and
-# beside three busy workers the stub has been seen silent for 8 s (in 1 of 3 runs at
-# four workers, and once at three).
-pytestmark = [pytest.mark.stub, pytest.mark.serial, pytest.mark.xdist_group("fuzz_stub")]
+pytestmark = [pytest.mark.stub, pytest.mark.xdist_group("fuzz_stub")]
 
 CONFIG = REPO / "missions" / "paper.toml"
 # The stub gives up an upload left open after this many wall seconds (ArduPilot's 8 s
