@@ -228,10 +228,11 @@ async def fly_mavsdk(s: Scenario, port: int, personality: str) -> Flight:
 
 def run_ours(s: Scenario, out: Path, personality: str) -> dict:
     """`gpht run` on the same scenario; its summary for agent 1. Bounded by its own
-    --timeout, and by SIGINT (which makes it stop every process it started) here."""
+    --timeout, and by SIGINT (which makes it stop every process it started) here. No
+    Rerun recording: the flights are compared, and recording is 35-40% of a run's CPU."""
     argv = [sys.executable, "-m", "planner.cli", "run", "--config", str(s.path),
             "--speedup", str(SPEEDUP), "--out", str(out), "--personality", personality,
-            "--timeout", "60"]  # fmt: skip
+            "--timeout", "60", "--rerun", "off"]  # fmt: skip
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     p = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                          text=True, env=env)  # fmt: skip
