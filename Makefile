@@ -19,14 +19,22 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/gpht run --config missions/paper.toml
 
-# The tiers but SITL in three workers on two cores (with two, the CPUs idled 42% of the
-# time while flights waited on their vehicles; three keep them 75% busy; four, 85%, made
-# two timing-bound stub tests miss in one of three runs), then alone the tests whose
-# figures move with the load (`serial`) and the SITL tests: PX4's simulator runs against
-# the clock and starves beside other work.
+# The tiers but SITL in four workers on two cores, at nice 10: most of these tests wait
+# on their vehicles (with three workers the CPUs idled 45% of the time; four keep them
+# about 75% busy, and five were no faster). Beside them, at the normal priority, the
+# tests whose figures move with the load (`serial`: a flight through a lossy, reordering
+# link, the site flights; about 0.4 of a core between them), whose processes the
+# workers' lower priority leaves the CPU when they need it; their output follows the
+# workers'. Then alone the SITL tests: PX4's simulator runs against the clock and
+# starves beside other work.
 test: lint viewer-deps
-	$(BIN)/pytest -q -n 3 --dist loadgroup -m "not sitl and not serial"
-	$(BIN)/pytest -q -m "sitl or serial"
+	log=$$(mktemp); \
+	$(BIN)/pytest -q -m "serial and not sitl" >$$log 2>&1 & serial=$$!; \
+	nice -n 10 $(BIN)/pytest -q -n 4 --dist loadgroup -m "not sitl and not serial"; \
+	parallel=$$?; wait $$serial; status=$$?; \
+	echo "beside them, the serial tier:"; cat $$log; rm -f $$log; \
+	[ $$parallel = 0 ] && [ $$status = 0 ]
+	$(BIN)/pytest -q -m sitl
 
 # Only the SITL tests, and a missing SITL fails them (docs/sitl.md says how to build it).
 test-sitl: $(STAMP)

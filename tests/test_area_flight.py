@@ -23,9 +23,11 @@ from sim_stub.truth_log import read_events, read_track
 from vehicle_io.fence import fence_items
 from vehicle_io.geodesy import GeoFrame
 
-# Serial: two planners at speedup 50 per test load both cores, which starved the
-# timing-bound stub and MAVSDK tests beside them; and the in-flight race these flights
-# check widens with a loaded planner's upload latency.
+# Serial: the in-flight race these flights check widens with a loaded planner's upload
+# latency, so they are not among the parallel tiers' workers; `make test` runs them
+# beside those, at the normal priority while the workers run at nice 10 (a flight's
+# processes used 0.6 of a core on average here). Among the workers, their two planners
+# at speedup 50 starved the timing-bound stub and MAVSDK tests.
 pytestmark = [pytest.mark.flight, pytest.mark.serial]
 
 REPO = Path(__file__).resolve().parents[1]

@@ -20,7 +20,8 @@ import pytest
 from sim_stub.testing import ctrl_c_able
 
 # Its figure (points re-flown through a lossy, reordering link) moves with the machine's
-# load: it runs alone, after the parallel tiers.
+# load: it is not among the parallel tiers' workers; `make test` runs it beside them, at
+# the normal priority while they run at nice 10.
 pytestmark = [pytest.mark.flight, pytest.mark.serial]
 
 REPO = Path(__file__).resolve().parents[1]
