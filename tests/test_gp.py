@@ -4,9 +4,6 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from sklearn.gaussian_process import GaussianProcessRegressor
-from sklearn.gaussian_process.kernels import RBF
-from sklearn.gaussian_process.kernels import ConstantKernel as C
 
 from planner.core.gp import IncrementalGP, grid_axes
 from planner.scenario import grid_points
@@ -15,6 +12,12 @@ pytestmark = pytest.mark.unit
 
 
 def sklearn_gp(X, y, alpha, beta, noise):
+    # Imported here: every xdist worker collects this file, and scikit-learn's GP is
+    # about 1 s of imports.
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF
+    from sklearn.gaussian_process.kernels import ConstantKernel as C
+
     kernel = C(alpha**2, "fixed") * RBF(beta, "fixed")
     return GaussianProcessRegressor(kernel, alpha=noise, optimizer=None).fit(X, y)
 

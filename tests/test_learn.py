@@ -12,8 +12,6 @@ import sys
 
 import numpy as np
 import pytest
-from sklearn.gaussian_process import GaussianProcessRegressor
-from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
 from planner.core.agent import AgentConfig, new_agent, step
 from planner.core.gp import IncrementalGP, se_kernel
@@ -26,6 +24,8 @@ from planner.recording.rerun_log import RerunTarget
 from planner.scenario import field_of, grid_points, homes, initial_plans, validate
 
 pytestmark = pytest.mark.flight
+# scikit-learn's GP (about 1 s of imports) is imported in the tests that use it: every
+# xdist worker collects this file.
 GPHT = [sys.executable, "-m", "planner.cli"]
 BOUNDS = ((0.01, 100.0), (0.01, 1.0), (1e-6, 10.0))
 
@@ -43,6 +43,9 @@ def sq_dist(X):
 
 
 def test_likelihood_and_gradient_match_sklearn_and_finite_differences():
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+
     X, y = gp_sample(60, 1.3, 0.2, 0.02, seed=1)
     theta = np.log([1.3, 0.2, 0.02])
     f, grad = neg_log_marginal_likelihood(theta, sq_dist(X), y)
@@ -58,6 +61,9 @@ def test_likelihood_and_gradient_match_sklearn_and_finite_differences():
 
 @pytest.mark.parametrize("alpha, beta, noise", [(1.5, 0.3, 0.01), (0.7, 0.08, 0.01)])
 def test_fit_finds_the_values_the_data_came_from(alpha, beta, noise):
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+
     X, y = gp_sample(150, alpha, beta, noise, seed=2)
     a, b, v = fit(X, y, (1.0, 0.1, 1e-6), BOUNDS, restarts=3,
                   rng=np.random.default_rng(0))
@@ -78,6 +84,9 @@ def test_fit_finds_the_values_the_data_came_from(alpha, beta, noise):
 
 @pytest.mark.parametrize("grid, prior", [(True, False), (False, False), (True, True)])
 def test_refit_is_a_fresh_gp_with_the_new_values(grid, prior):
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel
+
     T = grid_points((0, 1), (0, 1), 15) if grid else np.random.default_rng(3).random((90, 2))
     X, y = gp_sample(40, 1.0, 0.2, 1e-4, seed=4)
     m = (lambda p: 0.3 + 0.5 * p[:, 0]) if prior else None
