@@ -170,6 +170,16 @@ def children_of(pid: int) -> list[int]:
     return [int(p) for p in out.split()]
 
 
+def measured(db: Path) -> int:
+    """Measurements in a planner's store so far (0 before it has created its tables)."""
+    if not db.exists():
+        return 0
+    try:
+        return sqlite3.connect(db).execute("SELECT COUNT(*) FROM measurements").fetchone()[0]
+    except sqlite3.OperationalError:
+        return 0  # the planner is still creating its tables
+
+
 def alive(pid: int) -> bool:
     try:
         with open(f"/proc/{pid}/stat") as f:
@@ -196,14 +206,11 @@ def test_ctrl_c_stops_every_process_and_leaves_a_readable_folder(parity_config, 
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             kids = children_of(p.pid)
-            db = out / "agent-1.sqlite"
-            if len(kids) == 3 and db.exists():
-                try:
-                    n = sqlite3.connect(db).execute("SELECT COUNT(*) FROM measurements")
-                    if n.fetchone()[0] >= 2:
-                        break
-                except sqlite3.OperationalError:
-                    pass  # the planner is still creating its tables
+            # Agent 2 too has measured: under load one planner was seen starting seconds
+            # after the other, and its store then had nothing to keep.
+            if len(kids) == 3 and measured(out / "agent-1.sqlite") >= 2 \
+                    and measured(out / "agent-2.sqlite") >= 1:
+                break
             time.sleep(0.2)
         assert len(kids) == 3, "expected a stub and two planners"
         p.send_signal(signal.SIGINT)
