@@ -25,9 +25,9 @@ from vehicle_io.geodesy import GeoFrame
 
 # Serial: the in-flight race these flights check widens with a loaded planner's upload
 # latency, so they are not among the parallel tiers' workers; `make test` runs them
-# beside those, at the normal priority while the workers run at nice 10 (a flight's
-# processes used 0.6 of a core on average here). Among the workers, their two planners
-# at speedup 50 starved the timing-bound stub and MAVSDK tests.
+# beside those, at the normal priority while the workers run at nice 19. Among the
+# workers, their two planners at speedup 50 starved the timing-bound stub and MAVSDK
+# tests.
 pytestmark = [pytest.mark.flight, pytest.mark.serial]
 
 REPO = Path(__file__).resolve().parents[1]
@@ -55,8 +55,11 @@ def test_a_site_is_flown_without_entering_a_no_fly_zone(tmp_path, method):
     config = _site(tmp_path, method=method)
     s = load(config)
     out = tmp_path / "run"
-    r = subprocess.run([*GPHT, "run", "--config", config, "--out", out, "--rerun", "off"],
-                       capture_output=True, text=True, timeout=280)
+    # Speedup 25, not gpht run's 50: a second the machine lets a planner or the stub
+    # wait is then 250 m of flight, not 500 (at 50, beside a loaded machine, the stub
+    # once fell 55 simulated seconds behind and a vehicle met the fence).
+    r = subprocess.run([*GPHT, "run", "--config", config, "--out", out, "--rerun", "off",
+                        "--speedup", "25"], capture_output=True, text=True, timeout=280)
     assert r.returncode == 0, r.stdout + r.stderr
     area = s.area
     outline = shapely.union_all([area.allowed, area.nofly.intersection(
