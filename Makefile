@@ -19,22 +19,23 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/gpht run --config missions/paper.toml
 
-# The tiers but SITL in four workers on two cores, at nice 10: most of these tests wait
+# The tiers but SITL in four workers on two cores, at nice 19: most of these tests wait
 # on their vehicles (with three workers the CPUs idled 45% of the time; four keep them
 # about 75% busy, and five were no faster). Beside them, at the normal priority, the
-# tests whose figures move with the load (`serial`: a flight through a lossy, reordering
-# link, the site flights; about 0.4 of a core between them), whose processes the
-# workers' lower priority leaves the CPU when they need it; their output follows the
-# workers'. Then alone the SITL tests: PX4's simulator runs against the clock and
+# site flights (`serial`), whose upload race widens with a loaded planner's latency;
+# their output follows the workers'. Then alone the tests whose figures move with any
+# load beside them (`alone`: points re-flown through a lossy, reordering link; beside
+# the niced workers it re-flew 1.1 points on average in 11 runs, and 3, a miss, once,
+# against 0.3 alone) and the SITL tests: PX4's simulator runs against the clock and
 # starves beside other work.
 test: lint viewer-deps
 	log=$$(mktemp); \
 	$(BIN)/pytest -q -m "serial and not sitl" >$$log 2>&1 & serial=$$!; \
-	nice -n 10 $(BIN)/pytest -q -n 4 --dist loadgroup -m "not sitl and not serial"; \
+	nice -n 19 $(BIN)/pytest -q -n 4 --dist loadgroup -m "not sitl and not serial and not alone"; \
 	parallel=$$?; wait $$serial; status=$$?; \
-	echo "beside them, the serial tier:"; cat $$log; rm -f $$log; \
+	echo "beside them, the site flights:"; cat $$log; rm -f $$log; \
 	[ $$parallel = 0 ] && [ $$status = 0 ]
-	$(BIN)/pytest -q -m sitl
+	$(BIN)/pytest -q -m "sitl or alone"
 
 # Only the SITL tests, and a missing SITL fails them (docs/sitl.md says how to build it).
 test-sitl: $(STAMP)

@@ -20,9 +20,10 @@ import pytest
 from sim_stub.testing import ctrl_c_able
 
 # Its figure (points re-flown through a lossy, reordering link) moves with the machine's
-# load: it is not among the parallel tiers' workers; `make test` runs it beside them, at
-# the normal priority while they run at nice 10.
-pytestmark = [pytest.mark.flight, pytest.mark.serial]
+# load: it runs alone, after the other tiers. Beside the parallel tiers' workers, even at
+# the normal priority while they ran at nice 10 or 19, it re-flew 1.1 points on average
+# in 11 runs (3, a miss, once), against 0.3 in 3 runs alone.
+pytestmark = [pytest.mark.flight, pytest.mark.alone]
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = """
