@@ -47,6 +47,9 @@ import numpy as np
 from planner.scenario.grid import Extent
 
 MAX_DETECT_SIDE = 160
+# How far beyond a region's cells its image can differ from zero: the 5 x 5 blur (two
+# cells), the edge filter's 3 x 3 gradient (one) and one cell to spare.
+_SEEN = 4
 
 
 def high_intensity_map(mean: np.ndarray, shape: tuple[int, int], threshold: float) -> np.ndarray:
@@ -176,10 +179,10 @@ def _greedy_cover(B: np.ndarray, top: np.ndarray, masks: np.ndarray, min_gain: i
         uncovered[first[k]:first[k] + height] &= outside[k]
 
 
-def _regions(cv2, B: np.ndarray, pad: int) -> list[tuple[int, int, np.ndarray]]:
+def _regions(cv2, B: np.ndarray, pad: int, margin: int) -> list[tuple[int, int, np.ndarray]]:
     """The hot regions of `B`, each as the image the Hough transform searches: the map
     reflected by `pad` cells at the border (see the module docstring), with only this
-    region's cells set, cropped to them widened by `pad`; as (x0, y0, image), (x0, y0)
+    region's cells set, cropped to them widened by `margin`; as (x0, y0, image), (x0, y0)
     being the crop's corner in the reflected map. Cells closer than the blur's reach
     (two cells) count as one region, as the blur would join their edges anyway."""
     u8 = B.view(np.uint8)
@@ -187,16 +190,25 @@ def _regions(cv2, B: np.ndarray, pad: int) -> list[tuple[int, int, np.ndarray]]:
     n, labels = cv2.connectedComponents(cv2.dilate(u8, np.ones((5, 5), np.uint8)),
                                         connectivity=8, ltype=cv2.CV_16U)
     if n <= 2:
-        return [(0, 0, image)]
+        x0, y0, win = _window(image, cv2.boundingRect(image), margin)
+        return [(x0, y0, image[win])]
     labels = cv2.copyMakeBorder(labels, pad, pad, pad, pad, cv2.BORDER_REFLECT)
     out = []
     for i in range(1, n):
         mine = (labels == i).view(np.uint8)
-        x, y, w, h = cv2.boundingRect(mine)
-        x0, y0 = max(0, x - pad), max(0, y - pad)
-        win = (slice(y0, y + h + pad), slice(x0, x + w + pad))
+        # `mine` is the region grown by two cells (the dilation above)
+        x0, y0, win = _window(mine, cv2.boundingRect(mine), margin - 2)
         out.append((x0, y0, image[win] * mine[win]))
     return out
+
+
+def _window(image: np.ndarray, bbox: tuple[int, int, int, int],
+            margin: int) -> tuple[int, int, tuple[slice, slice]]:
+    """The box `bbox` (x, y, w, h) widened by `margin`, clipped to `image`: its corner
+    (x0, y0) and its slices."""
+    x, y, w, h = bbox
+    x0, y0 = max(0, x - margin), max(0, y - margin)
+    return x0, y0, (slice(y0, y + h + margin), slice(x0, x + w + margin))
 
 
 def _hough(cv2, image: np.ndarray, corner: tuple[int, int], r_lo: int, r_hi: int,
@@ -251,7 +263,12 @@ def detect_circles(
     # Each hot region is searched on its own, so that a circle gets no votes from the
     # edges of another region.
     found, searched = [], {}
-    for x0, y0, image in _regions(cv2, B, r_hi):
+    # A region's image reaches `_SEEN` cells beyond its cells: all the blur and the
+    # edge filter can see. A circle centred further out has over half its disc outside
+    # the region, so for a spill limit below one half it could never be kept, and the
+    # Hough transform need not look there (its cost grows with the area it votes in).
+    margin = _SEEN if max_spill < 0.5 else r_hi + 2
+    for x0, y0, image in _regions(cv2, B, r_hi, margin):
         if memo is None:
             found.append(_hough(cv2, image, (x0 - r_hi, y0 - r_hi), r_lo, r_hi, param2))
             continue
