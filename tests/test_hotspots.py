@@ -179,3 +179,31 @@ def test_fast_counts_members_and_cover_match_the_direct_computation(seed):
     for min_gain in (1, 3, 10):
         assert _greedy_cover(B, top, masks, min_gain) == _greedy_reference(direct[:, B],
                                                                              min_gain)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_a_region_image_four_cells_wide_keeps_every_candidate_the_spill_filter_keeps(seed):
+    """Each region's Hough image reaches 4 cells beyond its cells, not the largest radius:
+    the candidates the spill filter keeps are the same either way, on random maps of
+    discs with ragged edges and specks, near the border too."""
+    import cv2
+
+    from planner.core.hotspots import _SEEN, _hough, _outside_counts, _regions
+
+    rng = np.random.default_rng(100 + seed)
+    B = disc_image(100, [(rng.uniform(-5, 105), rng.uniform(-5, 105), rng.uniform(4, 20))
+                         for _ in range(int(rng.integers(1, 7)))])
+    B ^= rng.random(B.shape) < 0.02
+    r_lo, r_hi = 5, 15
+
+    def kept(margin):
+        found = [_hough(cv2, image, (x0 - r_hi, y0 - r_hi), r_lo, r_hi, 1)
+                 for x0, y0, image in _regions(cv2, B, r_hi, margin)]
+        cand = np.concatenate(found)
+        area, outside = _outside_counts(B, cand)
+        good = cand[(area > 0) & (outside <= 0.1 * area)]
+        return good[np.lexsort(good.T)]
+
+    near = kept(_SEEN)
+    assert len(near) > 0
+    np.testing.assert_array_equal(near, kept(r_hi + 2))
