@@ -21,21 +21,19 @@ run: $(STAMP)
 
 # The tiers but SITL in four workers on two cores, at nice 19: most of these tests wait
 # on their vehicles (with three workers the CPUs idled 45% of the time; four keep them
-# about 75% busy, and five were no faster). Beside them, at the normal priority, the
-# site flights (`serial`), whose upload race widens with a loaded planner's latency;
-# their output follows the workers'. Then alone the tests whose figures move with any
-# load beside them (`alone`: points re-flown through a lossy, reordering link; beside
-# the niced workers it re-flew 1.1 points on average in 11 runs, and 3, a miss, once,
-# against 0.3 alone) and the SITL tests: PX4's simulator runs against the clock and
-# starves beside other work.
+# about 75% busy, and five were no faster). The longest (`long`) are handed out first
+# (tests/conftest.py), so that none starts last. Beside them, at the normal priority,
+# the site flights (`serial`), whose upload race widens with a loaded planner's latency;
+# their output follows the workers'. Then alone the SITL tests: PX4's simulator runs
+# against the clock and starves beside other work.
 test: lint viewer-deps
 	log=$$(mktemp); \
 	$(BIN)/pytest -q -m "serial and not sitl" >$$log 2>&1 & serial=$$!; \
-	nice -n 19 $(BIN)/pytest -q -n 4 --dist loadgroup -m "not sitl and not serial and not alone"; \
+	nice -n 19 $(BIN)/pytest -q -n 4 --dist loadgroup -m "not sitl and not serial"; \
 	parallel=$$?; wait $$serial; status=$$?; \
 	echo "beside them, the site flights:"; cat $$log; rm -f $$log; \
 	[ $$parallel = 0 ] && [ $$status = 0 ]
-	$(BIN)/pytest -q -m "sitl or alone"
+	$(BIN)/pytest -q -m sitl
 
 # Only the SITL tests, and a missing SITL fails them (docs/sitl.md says how to build it).
 test-sitl: $(STAMP)

@@ -28,6 +28,13 @@ R_c = 0.3
 """
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The suite's longest tests (marker `long`) first, each group in its own order:
+    pytest-xdist hands tests out in order, and one handed out last would keep its worker
+    busy long after the others had finished."""
+    items.sort(key=lambda item: item.get_closest_marker("long") is None)
+
+
 @pytest.fixture
 def small_config(tmp_path: Path) -> Path:
     p = tmp_path / "small.toml"

@@ -142,6 +142,7 @@ def assert_complete_once(out: Path, agent: int, n: int = 20) -> None:
     assert sorted(seqs) == list(range(n)), seqs  # every measurement once, none twice
 
 
+@pytest.mark.long
 @pytest.mark.timeout(240)
 def test_planner_killed_and_restarted_resumes_and_finishes(tmp_path):
     cfg = config(tmp_path)
@@ -202,6 +203,7 @@ def fly_through_proxy(tmp_path: Path, after: int, fault, speedup: float) -> Path
     return out
 
 
+@pytest.mark.long
 @pytest.mark.timeout(240)
 def test_link_silent_for_ten_seconds_then_back(tmp_path):
     during: list[int] = []
@@ -266,6 +268,7 @@ def test_a_dead_peer_is_like_one_out_of_range(tmp_path):
     assert_complete_once(out, 1)
 
 
+@pytest.mark.long
 @pytest.mark.timeout(420)
 def test_lossy_links_complete_and_count_every_measurement_once(tmp_path):
     """20% loss each way and 50 ms latency on every vehicle link (the stub's --loss and

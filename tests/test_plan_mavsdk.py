@@ -250,6 +250,7 @@ def run_ours(s: Scenario, out: Path, personality: str) -> dict:
     return json.loads((out / "summary.json").read_text())["agents"][0]
 
 
+@pytest.mark.long
 @pytest.mark.timeout(150)
 @pytest.mark.parametrize("personality", ["ardupilot", "px4"])
 def test_mavsdk_and_own_client_agree(scenario: Scenario, tmp_path: Path, personality: str):

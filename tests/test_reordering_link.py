@@ -20,10 +20,13 @@ import pytest
 from sim_stub.testing import ctrl_c_able
 
 # Its figure (points re-flown through a lossy, reordering link) moves with the machine's
-# load: it runs alone, after the other tiers. Beside the parallel tiers' workers, even at
-# the normal priority while they ran at nice 10 or 19, it re-flew 1.1 points on average
-# in 11 runs (3, a miss, once), against 0.3 in 3 runs alone.
-pytestmark = [pytest.mark.flight, pytest.mark.alone]
+# load: at speedup 5 beside the parallel tiers' workers it re-flew 1.1 points on average
+# in 11 runs (3, a miss, once), against 0.3 in 3 runs alone. At 2.5 a late decision costs
+# half the flight, and among the workers (at their nice 19) it re-flew 0, 0, 0 and 1
+# points in 4 runs, each flight about 1.06x the clean one: so it runs there, handed out
+# first (`long`), rather than alone after them.
+pytestmark = [pytest.mark.flight, pytest.mark.long]
+SPEEDUP = 2.5
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = """
@@ -47,7 +50,7 @@ sensor_rate_hz = 5.0
 def start(cfg: Path, out: Path, *faults: object) -> subprocess.Popen:
     """`gpht run` of `cfg` into `out`, through the stub's link faults."""
     return subprocess.Popen([sys.executable, "-m", "planner.cli", "run", "--config", str(cfg),
-                             "--speedup", "5", "--out", str(out), "--rerun", "off",
+                             "--speedup", str(SPEEDUP), "--out", str(out), "--rerun", "off",
                              *map(str, faults)], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, cwd=REPO,
                             preexec_fn=ctrl_c_able)

@@ -103,6 +103,7 @@ def default_run(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.long
 @pytest.mark.timeout(600)
 def test_default_run_in_the_real_viewer_at_its_last_step(default_run, tmp_path):
     from PIL import Image

@@ -48,6 +48,7 @@ def gpht(*args, timeout=240):
                           timeout=timeout)
 
 
+@pytest.mark.long
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("personality, method", [("ardupilot", "gpht"), ("px4", "gpht"),
                                                  ("ardupilot", "safe")])
