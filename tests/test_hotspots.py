@@ -181,29 +181,26 @@ def test_fast_counts_members_and_cover_match_the_direct_computation(seed):
                                                                              min_gain)
 
 
-@pytest.mark.parametrize("seed", range(8))
-def test_a_region_image_four_cells_wide_keeps_every_candidate_the_spill_filter_keeps(seed):
-    """Each region's Hough image reaches 4 cells beyond its cells, not the largest radius:
-    the candidates the spill filter keeps are the same either way, on random maps of
-    discs with ragged edges and specks, near the border too."""
-    import cv2
+def test_a_region_image_four_cells_wide_gives_the_circles_of_one_as_wide_as_r_max(
+        monkeypatch):
+    """Each region's Hough image reaches 4 cells beyond its cells, not r_max (+ the blur):
+    the circles are the same either way, on random maps of 2-8 discs with ragged edges
+    and specks, near the border too. (Of these maps, 3 of 40 keep other candidates
+    through the spill filter: circles of one region lying over another; the cover takes
+    none of them.)"""
+    from planner.core import hotspots
 
-    from planner.core.hotspots import _SEEN, _hough, _outside_counts, _regions
-
-    rng = np.random.default_rng(100 + seed)
-    B = disc_image(100, [(rng.uniform(-5, 105), rng.uniform(-5, 105), rng.uniform(4, 20))
-                         for _ in range(int(rng.integers(1, 7)))])
-    B ^= rng.random(B.shape) < 0.02
-    r_lo, r_hi = 5, 15
-
-    def kept(margin):
-        found = [_hough(cv2, image, (x0 - r_hi, y0 - r_hi), r_lo, r_hi, 1)
-                 for x0, y0, image in _regions(cv2, B, r_hi, margin)]
-        cand = np.concatenate(found)
-        area, outside = _outside_counts(B, cand)
-        good = cand[(area > 0) & (outside <= 0.1 * area)]
-        return good[np.lexsort(good.T)]
-
-    near = kept(_SEEN)
-    assert len(near) > 0
-    np.testing.assert_array_equal(near, kept(r_hi + 2))
+    r_max_cells = 15
+    tight, wide = [], []
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        B = disc_image(100, [(rng.uniform(-5, 105), rng.uniform(-5, 105), rng.uniform(4, 20))
+                             for _ in range(int(rng.integers(2, 9)))])
+        B ^= rng.random(B.shape) < 0.02
+        tight.append(detect_circles(B, EXTENT, 0.05, 0.15))
+        with monkeypatch.context() as m:
+            m.setattr(hotspots, "_SEEN", r_max_cells + 2)
+            wide.append(detect_circles(B, EXTENT, 0.05, 0.15))
+    assert sum(len(c) for c in tight) > 200
+    for a, b in zip(tight, wide, strict=True):
+        np.testing.assert_array_equal(a, b)
