@@ -279,6 +279,26 @@ def test_plan_bad_arguments_are_one_line_exit_2_and_write_nothing(parity_config,
     assert not (tmp_path / "o").exists()
 
 
+
+def test_plan_with_its_peer_port_taken_says_so_in_one_line(parity_config, tmp_path):
+    """A --listen port another program holds ends `gpht plan` in one line naming it (it
+    was a traceback from the socket's bind)."""
+    import socket
+
+    held = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    held.bind(("127.0.0.1", 0))
+    try:
+        port = held.getsockname()[1]
+        r = gpht("plan", "--config", parity_config, "--agent", 1, "--connect",
+                 f"udpout:127.0.0.1:{free_udp_base(1)}", "--listen", f"127.0.0.1:{port}",
+                 "--out", tmp_path / "o", "--rerun", "off", timeout=60)
+    finally:
+        held.close()
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode != 0 and len(lines) == 1, r.stderr
+    assert lines[0].startswith("gpht: error: ") and f"--listen 127.0.0.1:{port}" in lines[0]
+    assert "in use" in lines[0]
+
 def _children(pid: int) -> list[int]:
     with open(f"/proc/{pid}/task/{pid}/children") as f:
         return [int(c) for c in f.read().split()]

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner.core.sharing import Measurement, PeerMessage
+from planner.errors import GphtError
 
 MAGIC = b"GPHT"
 CHUNK = 60_000
@@ -78,7 +79,12 @@ class PeerLink:
 
     def __post_init__(self) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(self.listen)
+        try:
+            self.sock.bind(self.listen)
+        except OSError as e:
+            self.sock.close()
+            host, port = self.listen
+            raise GphtError(f"--listen {host}:{port}: {e.strerror}") from None
         self.sock.setblocking(False)
 
     def close(self) -> None:
