@@ -30,4 +30,3 @@ def test_ports_are_free_distinct_and_below_the_ephemeral_range(consecutive):
         finally:
             for s in socks:
                 s.close()
-

@@ -279,7 +279,6 @@ def test_plan_bad_arguments_are_one_line_exit_2_and_write_nothing(parity_config,
     assert not (tmp_path / "o").exists()
 
 
-
 def test_plan_with_its_peer_port_taken_says_so_in_one_line(parity_config, tmp_path):
     """A --listen port another program holds ends `gpht plan` in one line naming it (it
     was a traceback from the socket's bind)."""
@@ -298,6 +297,7 @@ def test_plan_with_its_peer_port_taken_says_so_in_one_line(parity_config, tmp_pa
     assert r.returncode != 0 and len(lines) == 1, r.stderr
     assert lines[0].startswith("gpht: error: ") and f"--listen 127.0.0.1:{port}" in lines[0]
     assert "in use" in lines[0]
+
 
 def _children(pid: int) -> list[int]:
     with open(f"/proc/{pid}/task/{pid}/children") as f:

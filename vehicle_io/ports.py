@@ -32,9 +32,10 @@ def ephemeral_range() -> tuple[int, int]:
 def free_udp_ports(count: int, consecutive: bool = False) -> list[int]:
     """`count` distinct ports on 127.0.0.1 that are free now (and consecutive, if asked),
     below the ephemeral range where it leaves room, else inside it."""
-    lo, hi = LOWEST, ephemeral_range()[0] - 1
+    ephemeral = ephemeral_range()
+    lo, hi = LOWEST, ephemeral[0] - 1
     if hi - lo < 100 * count:  # a kernel that gives out (nearly) every port itself
-        lo, hi = ephemeral_range()
+        lo, hi = ephemeral
     draw = random.Random()  # seeded from the OS: two programs do not draw alike
     for _ in range(200):
         if consecutive:
