@@ -1,10 +1,11 @@
 """Readings geotagged by vehicle time survive a link that reorders, loses and repeats.
 
-A 30-point mission is flown by `gpht run` twice at once, on a clean link and through the stub's
-reordering link (delay jitter 0-80 ms, 15% loss and 5% duplicates each way; the sensor
-streams at 5 Hz besides the reading at each reached waypoint). Through the bad link the
-vehicle re-flies fewer than 3 points, and the mission takes at most 1.5x the time it
-takes on the clean link (both in simulated seconds, from the stub's own record).
+A 15-point mission, uploaded 10 points at a time (so topped up once in flight), is flown
+by `gpht run` twice at once, on a clean link and through the stub's reordering link (delay
+jitter 0-80 ms, 15% loss and 5% duplicates each way; the sensor streams at 5 Hz besides
+the reading at each reached waypoint). Through the bad link the vehicle re-flies fewer
+than 3 points, and the mission takes at most 1.5x the time it takes on the clean link
+(both in simulated seconds, from the stub's own record).
 """
 
 from __future__ import annotations
@@ -24,7 +25,9 @@ from sim_stub.testing import ctrl_c_able
 # in 11 runs (3, a miss, once), against 0.3 in 3 runs alone. At 2.5 a late decision costs
 # half the flight, and among the workers (at their nice 19) it re-flew 0, 0, 0 and 1
 # points in 4 runs, each flight about 1.06x the clean one: so it runs there, handed out
-# first (`long`), rather than alone after them.
+# first (`long`), rather than alone after them. Those runs flew 30 points in the default
+# window of 20; 15 points in a window of 10 are topped up in flight as often (once), and
+# fly in half the time.
 pytestmark = [pytest.mark.flight, pytest.mark.long]
 SPEEDUP = 2.5
 
@@ -34,7 +37,7 @@ SCENARIO = """
 name = "reorder"
 seed = 11
 agents = 1
-n_trn = 30
+n_trn = 15
 method = "gpht"
 [domain]
 grid = 40
@@ -44,6 +47,7 @@ kind = "paper"
 mode = "none"
 [vehicle]
 sensor_rate_hz = 5.0
+mission_window = 10
 """
 
 
@@ -95,11 +99,11 @@ def test_reordering_lossy_duplicating_link_refies_few_points(tmp_path):
     finally:
         for p in (clean_run, bad_run):
             stop(p)
-    assert clean["agents"][0]["measurements"] == 30
-    assert bad["agents"][0]["measurements"] == 30
+    assert clean["agents"][0]["measurements"] == 15
+    assert bad["agents"][0]["measurements"] == 15
     # Each measurement point is reached once; each re-flight is one more reached event.
     # (Reached events of the clean link count the same points: the flight is the same.)
-    assert clean_reached == 30
-    refown = reached - 30
+    assert clean_reached == 15
+    refown = reached - 15
     assert refown < 3, f"{refown} points re-flown"
     assert mission_time <= 1.5 * clean_time, (mission_time, clean_time)
