@@ -157,8 +157,9 @@ def test_every_method_the_schema_accepts_is_registered():
 
     assert tuple(METHODS) == NAMES
     assert [m.circles for m in METHODS.values()] == [False, True, True, False, True, True, True,
-                                                     True, True]
-    assert [name for name, m in METHODS.items() if m.senses] == ["safe-sense"]
+                                                     True, True, True]
+    assert [name for name, m in METHODS.items() if m.senses] == ["safe-sense", "safe-probe"]
+    assert [name for name, m in METHODS.items() if m.probes] == ["safe-probe"]
 
 
 def test_every_figure_a_run_reports_is_registered_once():

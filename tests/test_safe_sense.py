@@ -1,16 +1,23 @@
 """`safe-sense`: the readings a sensor streams on the way (`planner.core.agent.sense`)
 judge the unsafe set and never the estimate, and a simulated leg heading into a hot
-region turns before it; the planner process refuses the method until it feeds it."""
+region turns before it; the planner process refuses the method until it feeds it.
+
+`safe-probe`: `safe-sense` that measures each region its sentinels find once, `r_min`
+past the first sentinel along the vehicle's heading (`planner.core.agent._probe`), in
+place of the plan's nearest point; the other sentinels of that region turn the vehicle
+away as `safe-sense`'s do."""
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
-from planner.core.agent import AgentConfig, new_agent, sense
+from planner.core import nofly
+from planner.core.agent import AgentConfig, new_agent, sense, step
 from planner.core.methods import method_of
 from planner.flight.simulate import simulate
 from planner.scenario import validate
@@ -78,6 +85,74 @@ def test_the_simulated_vehicle_turns_before_the_hot_region_it_would_have_entered
     assert a["inside_count"] > 0
     assert b["inside_count"] < a["inside_count"]
     assert b["path_exposure"] < a["path_exposure"]
+
+
+@pytest.mark.unit
+def test_the_first_sentinel_of_a_region_sends_the_vehicle_on_to_measure_it_once():
+    # In the short order from home (0.1, 0.5): (0.9, 0.5) first, due east.
+    plan = np.array([[0.9, 0.5], [0.95, 0.55]])
+    a = agent("safe-probe", plan)
+    assert method_of("safe-probe").senses and method_of("safe-probe").probes
+    assert not method_of("safe-sense").probes
+    start = a.plan.copy()
+    np.testing.assert_array_equal(start[0], [0.9, 0.5])
+    assert sense(a, np.array([0.40, 0.5]), 0.9)
+    cfg = a.config
+    # r_min past the sentinel, towards where the vehicle was heading (plan[0], east).
+    np.testing.assert_allclose(a.plan[0], [0.40 + cfg.r_min, 0.5])
+    assert a.probing and a.probes == [(0.40 + cfg.r_min, 0.5)]
+    # It took the place of the planned point nearest to it: as many points as before.
+    assert len(a.plan) == len(start)
+    nearest = start[np.argmin(np.hypot(*(start - a.plan[0]).T))]
+    assert not any(np.array_equal(p, nearest) for p in a.plan[1:])
+    assert len(a.route) == 0
+    # On the way in, sentinels join the safety model and change nothing.
+    probe = a.plan.copy()
+    assert not sense(a, np.array([0.42, 0.5]), 1.5)
+    assert a.safety.n == 2 and a.gp.n == 0
+    np.testing.assert_array_equal(a.plan, probe)
+    # The probe is measured like any point; then the next sentinel of the same region
+    # (within r_max of the probe) turns the vehicle away instead.
+    step(a, a.plan[0], 2.4)
+    assert not a.probing and a.gp.n == 1
+    sense(a, np.array([0.40, 0.42]), 0.9)
+    assert len(a.probes) == 1 and not a.probing
+
+
+@pytest.mark.unit
+def test_no_probe_where_a_measurement_is_known_to_be_hot():
+    a = agent("safe-probe", np.array([[0.9, 0.5], [0.9, 0.9]]))
+    step(a, np.array([0.5, 0.5]), 3.0)  # the region's centre, measured
+    sense(a, np.array([0.40, 0.5]), 0.9)
+    assert a.probes == [] and not a.probing
+
+
+@pytest.mark.unit
+def test_no_probe_across_a_survey_areas_no_fly_cells():
+    s = one_source()
+    g = np.linspace(0.0, 1.0, 50)
+    X, _ = np.meshgrid(g, g)
+    outside = (X > 0.42) & (X < 0.47)  # a strip between the sentinel and its probe
+    cfg = dataclasses.replace(AgentConfig.from_scenario(s, 1, "safe-probe"),
+                              forbidden=nofly.forbidden_cells(outside), scored=~outside.ravel())
+    a = new_agent(cfg, np.array([[0.9, 0.5], [0.95, 0.55]]), np.array([0.1, 0.5]))
+    sense(a, np.array([0.40, 0.5]), 0.9)
+    assert a.probes == [] and not a.probing
+
+
+@pytest.mark.unit
+def test_probing_measures_inside_a_little_and_maps_the_region_better_than_turning_away():
+    s = one_source()
+    sensed = simulate(s, "safe-sense")
+    probed = simulate(s, "safe-probe", keep_states=True)
+    st = probed.states[0]
+    assert st.probes and st.gp.n == s.scenario.n_trn
+    a, b = sensed.team(), probed.team()
+    # Each probe is at most one more measurement inside; the one measurement that tells
+    # the estimate how hot the region is.
+    assert b["inside_count"] <= a["inside_count"] + len(st.probes)
+    assert b["rmse"] < 0.9 * a["rmse"]
+    assert b["path_exposure"] < 0.1 * simulate(s, "gp").team()["path_exposure"]
 
 
 @pytest.mark.flight

@@ -146,6 +146,10 @@ class AgentState:
     # sentinel readings, which judges the unsafe set, and those readings (x, y, value).
     safety: IncrementalGP | None = None
     sentinels: list[tuple[float, float, float]] = field(default_factory=list)
+    # `safe-probe`: where it measured (or is going to measure) a region its sentinels
+    # found, and whether plan[0] is such a probe now.
+    probes: list[tuple[float, float]] = field(default_factory=list)
+    probing: bool = False
     vias: dict[bytes, np.ndarray] = field(default_factory=dict)  # nofly.leg_vias' cache
     hough: dict = field(default_factory=dict)  # hotspots.detect_circles' memo
 
@@ -305,6 +309,7 @@ def step(
     state.executed.append((m.x, m.y))
     state.position = point
     state.plan = state.plan[1:]
+    state.probing = False
     if state.intent is not None:
         state.intent = state.intent[1:]
     condition(state, m)
@@ -342,10 +347,48 @@ def sense(state: AgentState, point: np.ndarray, value: float) -> bool:
         return False
     state.safety.add(point, float(value))
     state.sentinels.append((float(point[0]), float(point[1]), float(value)))
+    if state.probing:
+        return False  # on its way into a region to measure it once
+    if method_of(cfg.method).probes and _probe(state, point):
+        return True
     state.position = point
     plan, route = state.plan.copy(), state.route.copy()
     _replan(state)
     return not (np.array_equal(plan, state.plan) and np.array_equal(route, state.route))
+
+
+def _probe(state: AgentState, point: np.ndarray) -> bool:
+    """`safe-probe`: the first sentinel of a region nobody has measured inside sends the
+    vehicle on, `r_min` (the smallest region the circles model) past it along its
+    heading, to measure the region once; that point replaces the plan's point nearest to
+    it, so the number of measurements stays the plan's. Whether it did."""
+    cfg = state.config
+    known = [*state.probes, *((m.x, m.y) for m in state.known.values()
+                              if m.value > cfg.threshold)]
+    if known and np.min(np.hypot(*(np.array(known) - point).T)) < cfg.r_max:
+        return False
+    ahead = (state.route[0] if len(state.route) else state.plan[0]) - point
+    norm = float(np.hypot(*ahead))
+    if norm == 0:
+        return False
+    target = np.clip(point + ahead * (cfg.r_min / norm), cfg.lo, cfg.hi)
+    if cfg.forbidden is not None:
+        from planner.core import routing  # scipy: loaded only for a survey area
+
+        if routing.leg_crosses(cfg.forbidden, cfg.extent, point, target):
+            return False  # a survey area's no-fly cells stay out of reach, probe or not
+    j = int(np.argmin(np.hypot(*(state.plan - target).T)))
+    if j >= len(state.plan) - state.deferred:
+        state.deferred -= 1
+    keep = np.arange(len(state.plan)) != j
+    state.plan = np.vstack([target, state.plan[keep]])
+    if state.intent is not None:
+        state.intent = np.vstack([target, state.intent[keep]])
+    state.route = np.zeros((0, 2))
+    state.position = point
+    state.probing = True
+    state.probes.append((float(target[0]), float(target[1])))
+    return True
 
 
 def mission(state: AgentState, limit: int | None = None) -> tuple[np.ndarray, np.ndarray]:

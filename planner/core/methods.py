@@ -5,6 +5,7 @@ what becomes of its remaining plan. A method is a small object with:
 
 * `circles`: whether it needs eq. 9's circles (fitting them is the step's dearest part);
 * `senses`: whether it reads the sensor on the way too (`planner.core.agent.sense`);
+* `probes`: whether the first sentinel of a region sends the vehicle in to measure it once;
 * `prepare(state)`: once, before the first leg;
 * `replan(state) -> Replan`: after each step, changing `state.plan` (and the method's own
   fields of the state) in place, and saying what it did.
@@ -16,7 +17,8 @@ more entry in `METHODS` here and its name in `planner.scenario.METHODS`, which t
 schema checks (a test keeps the two the same). The ablations of docs/ablation.md are
 variants of the three: `gp+tour`, `gpht+tour`, `safe-mean`, `safe-noroute`; and
 `safe-seek`, `safe` moving points to uncertain cells rather than the nearest, and
-`safe-sense`, `safe-seek` that also heeds the readings streamed on the way (docs/safe.md).
+`safe-sense`, `safe-seek` that also heeds the readings streamed on the way, and
+`safe-probe`, `safe-sense` that measures each region its sentinels find once (docs/safe.md).
 """
 
 from __future__ import annotations
@@ -52,6 +54,9 @@ class Method(Protocol):
     @property
     def senses(self) -> bool: ...
 
+    @property
+    def probes(self) -> bool: ...
+
     def prepare(self, state: AgentState) -> None: ...
 
     def replan(self, state: AgentState) -> Replan: ...
@@ -80,6 +85,7 @@ class Gp:
     with_tour: bool = False
     circles = False
     senses = False
+    probes = False
 
     def prepare(self, state: AgentState) -> None:
         if self.with_tour:
@@ -99,6 +105,7 @@ class Gpht:
     with_tour: bool = False
     circles = True
     senses = False
+    probes = False
 
     def prepare(self, state: AgentState) -> None:
         if self.with_tour:
@@ -123,13 +130,15 @@ class Safe:
     `safe-mean` judges the unsafe set by the mean alone, `safe-noroute` flies straight.
     `safe-seek` moves a point to the most uncertain safe cell near the nearest one
     (docs/safe.md says when that pays). `safe-sense` is `safe-seek` that also judges the
-    unsafe set by the readings streamed on the way (`planner.core.agent.sense`)."""
+    unsafe set by the readings streamed on the way (`planner.core.agent.sense`), and
+    `safe-probe` is `safe-sense` that measures each region those readings find once."""
 
     name: str = "safe"
     upper_bound: bool = True
     route: bool = True
     seek: bool = False
     senses: bool = False
+    probes: bool = False
     circles = True
 
     def prepare(self, state: AgentState) -> None:
@@ -150,6 +159,7 @@ METHODS: dict[str, Method] = {m.name: m for m in (
     Gp("gp+tour", with_tour=True), Gpht("gpht+tour", with_tour=True),
     Safe("safe-mean", upper_bound=False), Safe("safe-noroute", route=False),
     Safe("safe-seek", seek=True), Safe("safe-sense", seek=True, senses=True),
+    Safe("safe-probe", seek=True, senses=True, probes=True),
 )}
 
 

@@ -24,7 +24,7 @@ from planner.flight.readings import Tagged, plausible
 
 def require_flyable(method: str) -> None:
     """Refuse, in one line, a method the planner process cannot fly yet: one that senses
-    on the way (`safe-sense`) needs every streamed reading handed to
+    on the way (`safe-sense`, `safe-probe`) needs every streamed reading handed to
     `planner.core.agent.sense` and kept for a restart, which this process does not do."""
     if method_of(method).senses:
         raise InputError(f"method {method}: reads the sensor on the way, which gpht plan "

@@ -31,9 +31,10 @@ if TYPE_CHECKING:
 # again after every move); `safe-mean` judges the unsafe set by the mean alone (no
 # upper confidence bound); `safe-noroute` flies straight legs (no routing round U);
 # `safe-seek` moves a point to the most uncertain safe cell near the nearest one;
-# `safe-sense` is `safe-seek` heeding the readings streamed on the way.
+# `safe-sense` is `safe-seek` heeding the readings streamed on the way; `safe-probe` is
+# `safe-sense` measuring once each region those readings find.
 METHODS = ("gp", "gpht", "safe", "gp+tour", "gpht+tour", "safe-mean", "safe-noroute",
-           "safe-seek", "safe-sense")
+           "safe-seek", "safe-sense", "safe-probe")
 SHARING_MODES = ("none", "average", "data")
 LEARN_MODES = ("none", "ml2")
 # The most test-grid nodes along a side (domain.grid, or an area's cells).
