@@ -52,6 +52,30 @@ def test_other_hyperparameters_match_sklearn():
     np.testing.assert_allclose(gp.var, std**2, atol=1e-8)
 
 
+def test_a_measurements_own_noise_matches_sklearn_and_survives_growth_and_refit():
+    """Per-measurement noise (sklearn's array `alpha`): the factor grows past its
+    capacity and is rebuilt by a refit at the same hyperparameters without losing it."""
+    rng = np.random.default_rng(3)
+    T = grid_points((0, 1), (0, 1), 30)
+    X = rng.random((40, 2))
+    y = np.sin(3 * X[:, 0]) + X[:, 1]
+    extra = np.where(np.arange(40) % 3 == 0, 0.05, 0.0)
+    gp = IncrementalGP(T, alpha=1.0, beta=0.15, noise=1e-6, capacity=8)
+    for xi, yi, vi in zip(X, y, extra, strict=True):
+        gp.add(xi, yi, extra_noise=vi)
+    mean, std = sklearn_gp(X, y, 1.0, 0.15, 1e-6 + extra).predict(T, return_std=True)
+    np.testing.assert_allclose(gp.mean, mean, atol=1e-7)
+    np.testing.assert_allclose(gp.var, std**2, atol=1e-7)
+    gp.refit(1.0, 0.15, 1e-6)
+    np.testing.assert_allclose(gp.mean, mean, atol=1e-7)
+    np.testing.assert_allclose(gp.var, std**2, atol=1e-7)
+    # The noisy readings are not interpolated: the estimate passes beside them.
+    exact = IncrementalGP(T, alpha=1.0, beta=0.15, noise=1e-6)
+    exact.add_many(X, y)
+    assert np.abs(gp.predict(X[extra > 0])[0] - y[extra > 0]).max() > 1e-4
+    assert np.abs(exact.predict(X[extra > 0])[0] - y[extra > 0]).max() < 1e-4
+
+
 def test_prior_is_flat_before_any_measurement():
     gp = IncrementalGP(grid_points((0, 1), (0, 1), 5), alpha=2.0, beta=0.1)
     assert gp.n == 0

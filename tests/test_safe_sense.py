@@ -109,12 +109,13 @@ def test_the_first_sentinel_of_a_region_sends_the_vehicle_on_to_measure_it_once(
     # On the way in, sentinels join the safety model and change nothing.
     probe = a.plan.copy()
     assert not sense(a, np.array([0.42, 0.5]), 1.5)
-    assert a.safety.n == 2 and a.gp.n == 0
+    # (the estimate takes them too, as readings noisier than a measurement)
+    assert a.safety.n == 2 and a.gp.n == 2
     np.testing.assert_array_equal(a.plan, probe)
     # The probe is measured like any point; then the next sentinel of the same region
     # (within r_max of the probe) turns the vehicle away instead.
     step(a, a.plan[0], 2.4)
-    assert not a.probing and a.gp.n == 1
+    assert not a.probing and len(a.known) == 1 and a.gp.n == 3
     sense(a, np.array([0.40, 0.42]), 0.9)
     assert len(a.probes) == 1 and not a.probing
 
@@ -146,7 +147,8 @@ def test_probing_measures_inside_a_little_and_maps_the_region_better_than_turnin
     sensed = simulate(s, "safe-sense")
     probed = simulate(s, "safe-probe", keep_states=True)
     st = probed.states[0]
-    assert st.probes and st.gp.n == s.scenario.n_trn
+    assert st.probes and len(st.known) == s.scenario.n_trn
+    assert st.gp.n == s.scenario.n_trn + len(st.sentinels)
     a, b = sensed.team(), probed.team()
     # Each probe is at most one more measurement inside; the one measurement that tells
     # the estimate how hot the region is.

@@ -334,7 +334,8 @@ def sense(state: AgentState, point: np.ndarray, value: float) -> bool:
 
     With a method that senses (`safe-sense`), a reading above `sentinel` x threshold says
     that a hot region lies close ahead, before the vehicle reaches it. It joins the
-    safety model alone (the estimate, and so RMSE, stays the measurements'), and the plan
+    safety model alone (the estimate, and so RMSE, stays the measurements'; with
+    `safe-probe` it joins the estimate too, as a noisy reading), and the plan
     is placed again from `point`, where the vehicle now is, as after a step. Returns
     whether the plan or the leg's route changed: a driver then flies the new leg."""
     cfg = state.config
@@ -347,6 +348,9 @@ def sense(state: AgentState, point: np.ndarray, value: float) -> bool:
         return False
     state.safety.add(point, float(value))
     state.sentinels.append((float(point[0]), float(point[1]), float(value)))
+    noise = method_of(cfg.method).stream_noise
+    if noise > 0:
+        state.gp.add(point, float(value), extra_noise=noise * state.gp.alpha**2)
     if state.probing:
         return False  # on its way into a region to measure it once
     if method_of(cfg.method).probes and _probe(state, point):

@@ -40,6 +40,10 @@ y - m(X): M = m(X*) + K*^T L^-T L^-1 (y - m(X)). The `average` sharing mode uses
 keep a neighbour's estimate as prior knowledge. Changing the prior costs one O(n^2)
 solve and one product with K*; the factor L is unchanged.
 
+A measurement may carry noise of its own on top of sigma_n^2 (`add(..., extra_noise=v)`:
+its diagonal entry of K + sigma_n^2 I becomes k(x, x) + sigma_n^2 + v), as the readings a
+sensor streams on the move do for method `safe-probe`; a refit keeps it.
+
 The noise term doubles as jitter: a duplicate point then adds a row with pivot
 sigma_n^2 > 0. If round-off still drives a pivot below `min_pivot`, the pivot is clamped,
 which is the same as giving that one measurement a little more noise.
@@ -177,6 +181,7 @@ class IncrementalGP:
         self.min_pivot = max(self.noise, 1e-10 * self.alpha**2)
         self._X = np.empty((capacity, 2))
         self._y = np.empty(capacity)
+        self._extra = np.zeros(capacity)  # each measurement's noise beyond sigma_n^2
         self._Li = np.zeros((capacity, capacity))  # L^-1, lower triangular
         self._z = np.empty(capacity)
         self._rows: _GridRows | _DenseRows = (
@@ -191,20 +196,22 @@ class IncrementalGP:
         measurement, by a Cholesky factorisation and one product V = L^-1 K* (in bands
         of the grid), in O(n^3 + n^2 n_test); later `add`s are incremental again. A
         replay or restore that refits at the same point gets the same bits."""
-        X, y = self.X.copy(), self.y.copy()
+        X, y, extra = self.X.copy(), self.y.copy(), self._extra[: self._n].copy()
         n = len(X)
         self._reset(alpha, beta, noise, len(self._X))
         if not n:
             return
         K = se_kernel(X, X, self.alpha, self.beta)
-        K.flat[:: n + 1] += self.noise
+        K.flat[:: n + 1] += self.noise + extra
         try:
             L = np.linalg.cholesky(K)
         except np.linalg.LinAlgError:  # round-off: the adds clamp their pivots instead
-            self.add_many(X, y)
+            for xi, yi, vi in zip(X, y, extra, strict=True):
+                self.add(xi, yi, vi)
             return
         Li = np.tril(np.linalg.inv(L))
         self._X[:n], self._y[:n], self._Li[:n, :n] = X, y, Li
+        self._extra[:n] = extra
         for i in range(n):
             self._rows.set(i, X[i])
         self._n = n
@@ -234,6 +241,7 @@ class IncrementalGP:
         X, y, Li, z = np.empty((cap, 2)), np.empty(cap), np.zeros((cap, cap)), np.empty(cap)
         X[:n], y[:n], Li[:n, :n], z[:n] = self._X[:n], self._y[:n], self._Li[:n, :n], self._z[:n]
         self._X, self._y, self._Li, self._z = X, y, Li, z
+        self._extra = np.concatenate([self._extra[:n], np.zeros(cap - n)])
         self._rows = self._rows.grown(cap, n)
 
     def _solve(self, b: np.ndarray, trans: int = 0) -> np.ndarray:
@@ -241,8 +249,9 @@ class IncrementalGP:
         Li = self._Li[: self._n, : self._n]
         return (Li.T if trans else Li) @ b
 
-    def add(self, x: np.ndarray, y: float) -> None:
-        """Condition on one measurement y at point x (shape (2,))."""
+    def add(self, x: np.ndarray, y: float, extra_noise: float = 0.0) -> None:
+        """Condition on one measurement y at point x (shape (2,)), whose noise variance is
+        sigma_n^2 + `extra_noise`."""
         x = np.asarray(x, dtype=float).reshape(2)
         if self._n == len(self._X):
             self._grow()
@@ -250,7 +259,7 @@ class IncrementalGP:
         d2 = np.sum((self._X[:n] - x) ** 2, axis=1)
         k_new = self.alpha**2 * np.exp(d2 * (-0.5 / self.beta**2))
         l_row = self._solve(k_new) if n else k_new
-        pivot2 = self.alpha**2 + self.noise - float(l_row @ l_row)
+        pivot2 = self.alpha**2 + self.noise + extra_noise - float(l_row @ l_row)
         d = np.sqrt(max(pivot2, self.min_pivot))
         # v = (k(x, X*) - K*^T w) / d with w = L^-T l; the new kernel row joins the
         # product with weight -1, so one combine gives -d v.
@@ -262,7 +271,7 @@ class IncrementalGP:
         residual = float(y) - (float(self._prior(x.reshape(1, 2))[0]) if self._prior else 0.0)
         z_new = (residual - float(l_row @ self._z[:n])) / d
 
-        self._X[n], self._y[n] = x, y
+        self._X[n], self._y[n], self._extra[n] = x, y, extra_noise
         self._Li[n, :n], self._Li[n, n] = u[:n] * (-1.0 / d), 1.0 / d
         self._z[n] = z_new
         self._n = n + 1

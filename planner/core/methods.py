@@ -6,6 +6,8 @@ what becomes of its remaining plan. A method is a small object with:
 * `circles`: whether it needs eq. 9's circles (fitting them is the step's dearest part);
 * `senses`: whether it reads the sensor on the way too (`planner.core.agent.sense`);
 * `probes`: whether the first sentinel of a region sends the vehicle in to measure it once;
+* `stream_noise`: with a method that senses, the noise variance (x alpha^2) with which
+  its sentinels join the estimate too, or 0 for the estimate to be the measurements' alone;
 * `prepare(state)`: once, before the first leg;
 * `replan(state) -> Replan`: after each step, changing `state.plan` (and the method's own
   fields of the state) in place, and saying what it did.
@@ -57,6 +59,9 @@ class Method(Protocol):
     @property
     def probes(self) -> bool: ...
 
+    @property
+    def stream_noise(self) -> float: ...
+
     def prepare(self, state: AgentState) -> None: ...
 
     def replan(self, state: AgentState) -> Replan: ...
@@ -86,6 +91,7 @@ class Gp:
     circles = False
     senses = False
     probes = False
+    stream_noise = 0.0
 
     def prepare(self, state: AgentState) -> None:
         if self.with_tour:
@@ -106,6 +112,7 @@ class Gpht:
     circles = True
     senses = False
     probes = False
+    stream_noise = 0.0
 
     def prepare(self, state: AgentState) -> None:
         if self.with_tour:
@@ -131,7 +138,8 @@ class Safe:
     `safe-seek` moves a point to the most uncertain safe cell near the nearest one
     (docs/safe.md says when that pays). `safe-sense` is `safe-seek` that also judges the
     unsafe set by the readings streamed on the way (`planner.core.agent.sense`), and
-    `safe-probe` is `safe-sense` that measures each region those readings find once."""
+    `safe-probe` is `safe-sense` that measures each region those readings find once, and
+    whose estimate takes those readings too, as noisy ones (`STREAM_NOISE`)."""
 
     name: str = "safe"
     upper_bound: bool = True
@@ -139,6 +147,7 @@ class Safe:
     seek: bool = False
     senses: bool = False
     probes: bool = False
+    stream_noise: float = 0.0
     circles = True
 
     def prepare(self, state: AgentState) -> None:
@@ -153,13 +162,18 @@ class Safe:
                            seek=self.seek)
 
 
+# A sentinel is read on the move and lies with many others along a line: taken as exact,
+# under a fixed length scale, they make the estimate ring between legs (RMSE +75.5% on the
+# family, docs/safe.md). A noise of a tenth of the prior's sd smooths that.
+STREAM_NOISE = 0.01
+
 # The three methods, then ablations that each add or remove one part (docs/ablation.md).
 METHODS: dict[str, Method] = {m.name: m for m in (
     Gp(), Gpht(), Safe(),
     Gp("gp+tour", with_tour=True), Gpht("gpht+tour", with_tour=True),
     Safe("safe-mean", upper_bound=False), Safe("safe-noroute", route=False),
     Safe("safe-seek", seek=True), Safe("safe-sense", seek=True, senses=True),
-    Safe("safe-probe", seek=True, senses=True, probes=True),
+    Safe("safe-probe", seek=True, senses=True, probes=True, stream_noise=STREAM_NOISE),
 )}
 
 
