@@ -21,11 +21,11 @@ run: $(STAMP)
 
 # The tiers but SITL in six workers on two cores, at nice 19: most of these tests wait
 # on their vehicles (with three workers the CPUs idled 45% of the time, with four 25%;
-# six took 236, 229, 219 and 262 s here where four took 244 and 247 s). The longest (`long`) are
-# handed out first (tests/conftest.py), so that none starts last. Beside them, at the
-# normal priority, the site flights (`serial`), whose upload race widens with a loaded
-# planner's latency; their output follows the workers'. Then alone the SITL tests: PX4's simulator runs
-# against the clock and starves beside other work.
+# six took 236, 229, 219 and 262 s here where four took 244 and 247 s). The longest
+# (`long`) are handed out first (tests/conftest.py), so that none starts last. Beside
+# them, at the normal priority, the site flights (`serial`), whose upload race widens
+# with a loaded planner's latency; their output follows the workers'. Then alone the
+# SITL tests: PX4's simulator runs against the clock and starves beside other work.
 test: lint viewer-deps
 	log=$$(mktemp); \
 	$(BIN)/pytest -q -m "serial and not sitl" >$$log 2>&1 & serial=$$!; \
