@@ -348,12 +348,12 @@ def sense(state: AgentState, point: np.ndarray, value: float) -> bool:
         return False
     state.safety.add(point, float(value))
     state.sentinels.append((float(point[0]), float(point[1]), float(value)))
-    noise = method_of(cfg.method).stream_noise
-    if noise > 0:
-        state.gp.add(point, float(value), extra_noise=noise * state.gp.alpha**2)
+    method = method_of(cfg.method)
+    if method.stream_noise > 0:
+        state.gp.add(point, float(value), extra_noise=method.stream_noise * state.gp.alpha**2)
     if state.probing:
         return False  # on its way into a region to measure it once
-    if method_of(cfg.method).probes and _probe(state, point):
+    if method.probes and _probe(state, point):
         return True
     state.position = point
     plan, route = state.plan.copy(), state.route.copy()

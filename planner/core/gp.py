@@ -206,8 +206,7 @@ class IncrementalGP:
         try:
             L = np.linalg.cholesky(K)
         except np.linalg.LinAlgError:  # round-off: the adds clamp their pivots instead
-            for xi, yi, vi in zip(X, y, extra, strict=True):
-                self.add(xi, yi, vi)
+            self.add_many(X, y, extra)
             return
         Li = np.tril(np.linalg.inv(L))
         self._X[:n], self._y[:n], self._Li[:n, :n] = X, y, Li
@@ -281,9 +280,12 @@ class IncrementalGP:
         self.var -= g
         np.maximum(self.var, 0.0, out=self.var)
 
-    def add_many(self, X: np.ndarray, y: np.ndarray) -> None:
-        for xi, yi in zip(np.asarray(X, dtype=float), np.asarray(y, dtype=float), strict=True):
-            self.add(xi, yi)
+    def add_many(self, X: np.ndarray, y: np.ndarray,
+                 extra_noise: np.ndarray | None = None) -> None:
+        extra = np.zeros(len(y)) if extra_noise is None else np.asarray(extra_noise, float)
+        for xi, yi, vi in zip(np.asarray(X, dtype=float), np.asarray(y, dtype=float), extra,
+                              strict=True):
+            self.add(xi, yi, float(vi))
 
     def set_prior_mean(self, prior: Callable[[np.ndarray], np.ndarray] | None) -> None:
         """Use `prior` (points (m, 2) -> values (m,)) as the GP's mean function m(x)."""
