@@ -19,9 +19,10 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/gpht run --config missions/paper.toml
 
-# The tiers but SITL in six workers on two cores, at nice 19: most of these tests wait
-# on their vehicles (with three workers the CPUs idled 45% of the time, with four 25%;
-# six took 236, 229, 219 and 262 s here where four took 244 and 247 s). The longest
+# The tiers but SITL in four workers on two cores, at nice 19: most of these tests wait
+# on their vehicles (with three workers the CPUs idled 45% of the time, with four 25%).
+# Six took 219-262 s in six runs here where four took 244 and 247 s, but in two of the
+# six a timed stub test failed under their load: four it is. The longest
 # (`long`) are handed out first (tests/conftest.py), so that none starts last. Beside
 # them, at the normal priority, the site flights (`serial`), whose upload race widens
 # with a loaded planner's latency; their output follows the workers'. Then alone the
@@ -29,7 +30,7 @@ run: $(STAMP)
 test: lint viewer-deps
 	log=$$(mktemp); \
 	$(BIN)/pytest -q -m "serial and not sitl" >$$log 2>&1 & serial=$$!; \
-	nice -n 19 $(BIN)/pytest -q -n 6 --dist loadgroup -m "not sitl and not serial"; \
+	nice -n 19 $(BIN)/pytest -q -n 4 --dist loadgroup -m "not sitl and not serial"; \
 	parallel=$$?; wait $$serial; status=$$?; \
 	echo "beside them, the site flights:"; cat $$log; rm -f $$log; \
 	[ $$parallel = 0 ] && [ $$status = 0 ]
