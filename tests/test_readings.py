@@ -19,12 +19,13 @@ FRAME = GeoFrame(-35.0, 149.0, 500.0, (0.0, 1.0), (0.0, 1.0), 100.0)  # 100 m si
 
 
 def track(n: int = 50, dt_ms: int = 200) -> list[Position]:
-    """A straight east-going pass along y = 0.5 at 5 m/s: x = 0.2 .. 0.7."""
+    """A straight east-going pass along y = 0.5, 1 m a sample (5 m/s at 200 ms)."""
     out = []
     for k in range(n):
         x = 0.2 + 0.01 * k
         lat, lon, _ = FRAME.to_geodetic(x, 0.5)
-        out.append(Position(float(lat), float(lon), 20.0, 520.0, 1000 + k * dt_ms, 0.0))
+        out.append(Position(float(lat), float(lon), 20.0, 520.0, 1000 + k * dt_ms, 0.0,
+                            ground_speed=1000.0 / dt_ms))  # 1 m a sample
     return out
 
 
@@ -106,3 +107,37 @@ def test_no_position_between_samples_farther_apart_than_the_gap():
     assert not positions_at(h, [1000 + 1400], max_gap_ms=1500).ok[0]
     assert positions_at(h, [1000 + 1400], max_gap_ms=2400).ok[0]
     assert positions_at(h, [1000], max_gap_ms=1500).ok[0]  # exactly at a sample
+
+
+def test_an_interpolated_fix_carries_how_far_off_it_can_be():
+    pos = track()  # 5 m/s, samples 200 ms apart
+    h = history(pos, range(len(pos)))
+    fixes = positions_at(h, [1000, 1100, 1150], max_gap_ms=500)
+    # 0 at a sample; between two, twice the speed times the time to the nearer one.
+    assert fixes.bound_m == pytest.approx([0.0, 2 * 5 * 0.1, 2 * 5 * 0.05])
+
+
+def at(x: float, y: float, t_ms: int, speed: float) -> Position:
+    lat, lon, _ = FRAME.to_geodetic(x, y)
+    return Position(float(lat), float(lon), 20.0, 520.0, t_ms, 0.0, ground_speed=speed)
+
+
+def test_a_sure_reading_wins_over_one_placed_on_a_chord_across_a_turn():
+    """Seen in `gpht run` at speedup 100 on a loaded machine: the vehicle reached a
+    point 0.9 m short of it, with an exact position and reading, then curved past it.
+    The next position came 1 s later, and a reading between was placed on the chord,
+    0.4 m from the point but truly a metre or more away: it was chosen, and stored
+    where the field had another value. Nearest at worst, the exact reading wins."""
+    point = np.array([0.40, 0.50])
+    reached = at(0.391, 0.500, 10_000, speed=5.0)
+    later = at(0.405, 0.506, 11_000, speed=5.0)
+    hp = history([reached, later], range(2))
+    hr = history([SensorReading("FIELD", v, t, 0.0) for v, t in
+                  ((1.0, 10_000), (2.0, 10_500))], range(2))  # fmt: skip
+    tag = Tagger(FRAME, near_m=3.0).nearest(point, hp, hr, at_ms=10_000)
+    assert tag is not None and tag.time_boot_ms == 10_000 and tag.value == 1.0
+    assert tag.distance_m == pytest.approx(0.9, abs=1e-3)
+    # The chord's reading would have won on its apparent distance alone.
+    mid = positions_at(hp, [10_500], max_gap_ms=1500)
+    x, y = FRAME.from_geodetic(mid.lat[0], mid.lon[0])
+    assert np.hypot(x - point[0], y - point[1]) * FRAME.metres_per_unit < 0.5

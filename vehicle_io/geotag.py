@@ -82,12 +82,19 @@ class History(Generic[S]):
 
 @dataclass(frozen=True)
 class Fixes:
-    """Where the vehicle was at several vehicle times: arrays, `ok` False where unknown."""
+    """Where the vehicle was at several vehicle times: arrays, `ok` False where unknown.
+
+    `bound_m` is how far off an interpolated fix can be, in metres: 0 at a sample's own
+    time; between samples a and b, 2 s min(t - t_a, t_b - t), with s the larger ground
+    speed of the two. A vehicle no faster than s is within s (t - t_a) of a and
+    s (t_b - t) of b, and so is the fix, so the two are at most that lens's width apart.
+    (A vehicle turning at a waypoint strays from the chord by about half the bound.)"""
 
     lat: np.ndarray
     lon: np.ndarray
     rel_alt: np.ndarray
     ok: np.ndarray
+    bound_m: np.ndarray
 
 
 def positions_at(positions: History, t_ms: Sequence[int] | np.ndarray,
@@ -97,17 +104,17 @@ def positions_at(positions: History, t_ms: Sequence[int] | np.ndarray,
     Unknown (`ok` False) unless a sample is exactly at the time or the two around it are
     at most `max_gap_ms` apart: we never extrapolate, nor draw a chord across a long gap,
     since a vehicle stopping and turning at a waypoint leaves straight lines quickly.
-    Positions carry `lat`, `lon`, `rel_alt` and `time_boot_ms`."""
+    Positions carry `lat`, `lon`, `rel_alt`, `time_boot_ms` and `ground_speed` (m/s)."""
     t = np.asarray(t_ms, dtype=np.int64)
     samples = (positions.between(int(t.min()) - max_gap_ms, int(t.max()) + max_gap_ms)
                if len(t) else [])  # fmt: skip
     n = len(samples)
     if n == 0:
         nan = np.full(len(t), np.nan)
-        return Fixes(nan, nan.copy(), nan.copy(), np.zeros(len(t), dtype=bool))
+        return Fixes(nan, nan.copy(), nan.copy(), np.zeros(len(t), dtype=bool), nan.copy())
     pt = np.fromiter((p.time_boot_ms for p in samples), np.int64, n)
-    cols = [np.fromiter((getattr(p, k) for p in samples), float, n)
-            for k in ("lat", "lon", "rel_alt")]
+    lat_s, lon_s, alt_s, speed = (np.fromiter((getattr(p, k) for p in samples), float, n)
+                                  for k in ("lat", "lon", "rel_alt", "ground_speed"))
     i = np.searchsorted(pt, t, side="left")
     b = np.minimum(i, n - 1)
     a = np.maximum(i - 1, 0)
@@ -115,5 +122,8 @@ def positions_at(positions: History, t_ms: Sequence[int] | np.ndarray,
     ok = exact | ((i > 0) & (i < n) & (pt[b] - pt[a] <= max_gap_ms))
     span = np.where(pt[b] > pt[a], pt[b] - pt[a], 1)
     w = np.where(exact, 1.0, np.clip((t - pt[a]) / span, 0.0, 1.0))
-    lat, lon, alt = (np.where(ok, c[a] + w * (c[b] - c[a]), np.nan) for c in cols)
-    return Fixes(lat, lon, alt, ok)
+    lat, lon, alt = (np.where(ok, c[a] + w * (c[b] - c[a]), np.nan)
+                     for c in (lat_s, lon_s, alt_s))
+    nearest_s = np.where(exact, 0, np.minimum(t - pt[a], pt[b] - t)) / 1000.0
+    bound = np.where(ok, 2.0 * np.maximum(speed[a], speed[b]) * nearest_s, np.nan)
+    return Fixes(lat, lon, alt, ok, bound)

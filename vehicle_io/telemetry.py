@@ -24,6 +24,7 @@ planner logs it and keeps it out of the GP.
 
 from __future__ import annotations
 
+import math
 import time
 from collections import Counter, deque
 from dataclasses import dataclass
@@ -41,6 +42,7 @@ class Position:
     alt_amsl: float  # metres
     time_boot_ms: int
     received: float  # time.monotonic() at receipt
+    ground_speed: float = 0.0  # m/s, horizontal (GLOBAL_POSITION_INT vx, vy)
 
 
 @dataclass(frozen=True)
@@ -257,7 +259,8 @@ class Telemetry:
             self.rejected["GLOBAL_POSITION_INT"] += 1
             return
         p = Position(msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1000.0,
-                     msg.alt / 1000.0, msg.time_boot_ms, now)  # fmt: skip
+                     msg.alt / 1000.0, msg.time_boot_ms, now,
+                     math.hypot(msg.vx, msg.vy) / 100.0)  # fmt: skip
         self.position_history.add(p)
         if self.position is None or p.time_boot_ms >= self.position.time_boot_ms:
             self.position = p  # the newest in vehicle time, not the last to arrive

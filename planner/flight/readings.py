@@ -2,12 +2,14 @@
 
 A sensor streams at its own rate, and the link may deliver its readings late, out of
 order, twice or not at all. So a planned point is measured by the reading taken nearest
-to it, placed where the vehicle was at the reading's vehicle time (the position history
-interpolated there, `vehicle_io.geotag.positions_at`), among the readings near the moment
-asked about (in vehicle time) that no other point used. Nothing depends on arrival
-order: a reading that comes after the MISSION_ITEM_REACHED it belongs to is found the
-same way, a second copy is the same
-sample, and a lost one leaves the next nearest (or none, and the point is flown again).
+to it among the readings near the moment asked about (in vehicle time) that no other
+point used. A reading is placed where the vehicle was at its vehicle time (the position
+history interpolated there, `vehicle_io.geotag.positions_at`), and "nearest" is at worst:
+its distance plus how far off that interpolation can be, so that a reading placed on a
+chord across a turn does not win over a sure one. Nothing depends on arrival order: a
+reading that comes after the MISSION_ITEM_REACHED it belongs to is found the same way, a
+second copy is the same sample, and a lost one leaves the next nearest (or none, and the
+point is flown again).
 
 With the virtual sensor (a vehicle without one, like SITL) the vehicle's reported track
 is the sensor: the scenario's field is sampled at the track's closest approach to the
@@ -71,9 +73,10 @@ class Tagger:
 
     def nearest(self, point: np.ndarray, positions: History, readings: History,
                 at_ms: int) -> Tagged | None:
-        """The reading taken nearest to `point` (domain units), within `near_m`, among
-        the unused ones taken within RECENT_MS of vehicle time `at_ms`. With the virtual
-        sensor the position samples are the readings, valued where they are placed."""
+        """The reading taken nearest at worst to `point` (domain units), within `near_m`,
+        among the unused ones taken within RECENT_MS of vehicle time `at_ms`. With the
+        virtual sensor the position samples are the readings, valued where they are
+        placed."""
         source = positions if self.virtual_field is not None else readings
         samples = [r for r in source.between(at_ms - RECENT_MS + 1, at_ms + RECENT_MS)
                    if r.time_boot_ms not in self.used]  # fmt: skip
@@ -87,8 +90,11 @@ class Tagger:
         x, y = (np.atleast_1d(c) for c in self.frame.from_geodetic(fixes.lat[keep],
                                                                      fixes.lon[keep]))
         d = np.hypot(x - point[0], y - point[1]) * self.frame.metres_per_unit
-        j = int(np.argmin(d))
-        if d[j] > self.near_m:
+        # Nearest at worst: a reading placed on a chord between position samples may
+        # have been farther than it seems, and a sure one a little farther is better.
+        worst = np.where(d <= self.near_m, d + fixes.bound_m[keep], np.inf)
+        j = int(np.argmin(worst))
+        if not np.isfinite(worst[j]):
             return None
         if self.virtual_field is not None:
             t = times[keep].astype(float)
