@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from planner.core.agent import AgentConfig, new_agent, step
-from planner.core.metrics import inside, l2_error, rmse
+from planner.core.metrics import inside, l2_error, rmse, rmse_hot
 from planner.core.sharing import Measurement, PeerMessage, in_range
 from planner.scenario import validate
 
@@ -124,6 +124,11 @@ def test_metrics_on_hand_made_cases():
     assert l2_error(np.array([3.0, 0.0]), np.array([0.0, 4.0])) == 5.0
     assert inside(np.array([0.5, 1.0, 1.5, 2.0]), 1.0) == (2, 3.5)
     assert inside(np.array([]), 1.0) == (0, 0.0)
+    # Over the nodes whose truth exceeds the threshold only (and the scored ones).
+    truth, estimate = np.array([0.5, 1.5, 2.0, 3.0]), np.array([0.0, 1.5, 1.0, 3.0])
+    assert rmse_hot(truth, estimate, 1.0) == pytest.approx(np.sqrt(1 / 3))
+    assert rmse_hot(truth, estimate, 1.0, np.array([1, 0, 1, 0], bool)) == 1.0
+    assert np.isnan(rmse_hot(truth, estimate, 5.0))
 
 
 @pytest.mark.parametrize("shape, extent", [((7, 9), (0.0, 1.0, 0.0, 2.0)),

@@ -22,6 +22,17 @@ def rmse(truth: np.ndarray, estimate: np.ndarray, scored: np.ndarray | None = No
     return float(np.sqrt(np.mean(_scored(truth, estimate, scored) ** 2)))
 
 
+def rmse_hot(truth: np.ndarray, estimate: np.ndarray, threshold: float,
+             scored: np.ndarray | None = None) -> float:
+    """RMSE over the test-grid nodes where the truth exceeds the threshold (and are
+    `scored`), NaN if there are none: where a method that keeps out of the hot regions
+    measures least, and so where its estimate can be worst."""
+    hot = np.asarray(truth).ravel() > threshold
+    if scored is not None:
+        hot &= np.asarray(scored, dtype=bool).ravel()
+    return rmse(truth, estimate, hot) if hot.any() else float("nan")
+
+
 def l2_error(truth: np.ndarray, estimate: np.ndarray,
              scored: np.ndarray | None = None) -> float:
     """The paper's error ||g(X_test) - M||_2 (Algorithm 1, Fig. 5), over `scored` nodes."""
@@ -60,6 +71,8 @@ def _figure(key: str, unit: str, summed: bool, tables: str, what: str) -> Figure
 FIGURES: dict[str, Figure] = {f.key: f for f in (
     _figure("rmse", "field", False, "headline agents compare replay",
             "root-mean-square error of the estimate M against the truth on the test grid"),
+    _figure("rmse_hot", "field", False, "compare",
+            "the same RMSE over the test grid's nodes where the truth exceeds the threshold"),
     _figure("l2_error", "field", False, "headline agents compare replay",
             "the paper's error ||g(X_test) - M||_2 (Fig. 5)"),
     _figure("inside_count", "measurements", True, "headline agents compare replay",

@@ -139,7 +139,8 @@ def simulate(
             agent=a.config.agent, initial_plan=plans[i], executed=np.array(a.executed),
             values=values[i], rmse=rmse[i], l2=l2[i], mean=a.mean.copy(), var=a.var.copy(),
             circles=a.circles, relocations=a.relocations,
-            extra={"peers_met": a.peers_met, "relocation_failures": a.relocation_failures,
+            extra={"rmse_hot": metrics.rmse_hot(truth, a.mean, cfg.threshold, cfg.scored),
+                   "peers_met": a.peers_met, "relocation_failures": a.relocation_failures,
                    **exp[i].as_dict(), "order_changes": a.order_changes,
                    "detours": a.detours,
                    # learned hyperparameters, as the last refit left them
