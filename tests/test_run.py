@@ -50,17 +50,21 @@ def gpht(*args, timeout=240):
 
 @pytest.mark.long
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("personality, method", [("ardupilot", "gpht"), ("px4", "gpht"),
-                                                 ("ardupilot", "safe")])
-def test_run_agrees_with_the_offline_sim(parity_config, tmp_path, personality, method):
+@pytest.mark.parametrize("personality, method, speedup", [("ardupilot", "gpht", 25),
+                                                          ("px4", "gpht", 25),
+                                                          ("ardupilot", "safe", 15)])
+def test_run_agrees_with_the_offline_sim(parity_config, tmp_path, personality, method,
+                                         speedup):
     parity_config.write_text(parity_config.read_text().replace(
         'name = "parity"', f'name = "parity"\nmethod = "{method}"'))
     out = tmp_path / "run"
     # A decision that comes late lets the vehicle pass points unreported, and the flight
     # then parts from the sim. At speedup 50, with the CPUs loaded (three busy loops on
     # two cores, or CI), uploads took up to 360 ms wall, i.e. 18 s of flight, and `safe`
-    # missed the 10% in 2 of 5 runs; at 25 it stayed within 3.5% in 3 of 3.
-    r = gpht("run", "--config", parity_config, "--speedup", 25, "--out", out,
+    # missed the 10% in 2 of 5 runs; at 25 it stayed within 3.5% in 3 of 3, and in 6 of 6
+    # beside two busy loops, but missed once (+14%) among `make test`'s workers. `safe`,
+    # whose step is the dearest, flies at 15.
+    r = gpht("run", "--config", parity_config, "--speedup", speedup, "--out", out,
              "--personality", personality)
     assert r.returncode == 0, r.stdout + r.stderr
     summary = json.loads((out / "summary.json").read_text())
