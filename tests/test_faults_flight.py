@@ -32,7 +32,7 @@ ONE = """
 name = "faults"
 seed = 5
 agents = {agents}
-n_trn = 20
+n_trn = {n_trn}
 [field]
 kind = "paper"
 bounds = [-2.0, 2.0]
@@ -42,9 +42,9 @@ R_c = 0.3
 """
 
 
-def config(tmp_path: Path, agents: int = 1, mode: str = "none") -> Path:
+def config(tmp_path: Path, agents: int = 1, mode: str = "none", n_trn: int = 20) -> Path:
     p = tmp_path / "faults.toml"
-    p.write_text(ONE.format(agents=agents, mode=mode))
+    p.write_text(ONE.format(agents=agents, mode=mode, n_trn=n_trn))
     return p
 
 
@@ -274,7 +274,10 @@ def test_lossy_links_complete_and_count_every_measurement_once(tmp_path):
     """20% loss each way and 50 ms latency on every vehicle link (the stub's --loss and
     --latency): the run completes, every measurement is stored once, and every upload
     ended accepted (or verified by download) after any retries."""
-    cfg = config(tmp_path, agents=2)
+    # 12 points each: every step re-uploads the mission through the lossy link, and 20
+    # points took 79 s alone (84 s among the test workers), 12 take 57 s. The loss
+    # shows on every link either way.
+    cfg = config(tmp_path, agents=2, n_trn=12)
     out = tmp_path / "run"
     r = subprocess.run([*GPHT, "run", "--config", str(cfg), "--out", str(out), "--speedup", "10",
                         "--loss", "0.2", "--latency", "50", "--rerun", "off"],
@@ -282,12 +285,12 @@ def test_lossy_links_complete_and_count_every_measurement_once(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     summary = json.loads((out / "summary.json").read_text())
     for i in (1, 2):
-        assert_complete_once(out, i)
+        assert_complete_once(out, i, n=12)
         db = sqlite3.connect(out / f"agent-{i}.sqlite")
         final = [o for (o,) in db.execute("SELECT outcome FROM uploads")
                  if not o.startswith("retry")]
         assert final and set(final) <= {"accepted", "verified"}
-    assert summary["team"]["measurements"] == 40
+    assert summary["team"]["measurements"] == 24
     # The loss was real: the stub counted packets it dropped each way on each link.
     links = [ln for ln in (out / "stub.log").read_text().splitlines() if " link " in ln]
     assert len(links) == 2
