@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner.core.agent import AgentConfig, new_agent, snapshot, step
+from planner.core.agent import AgentConfig, new_agent, sense, snapshot, step
 from planner.flight.restore import rebuild
 from planner.flight.store import Store
 from planner.scenario import field_of, homes, initial_plans, validate
@@ -50,3 +50,49 @@ def test_rebuild_restores_counters_and_method_bookkeeping(tmp_path):
     for key in ("relocations", "relocation_failures", "peers_met", "order_changes",
                 "detours", "deferred", "deferred_once", "seen_messages"):
         assert getattr(back, key) == getattr(state, key), key
+
+
+@pytest.mark.parametrize("learn", ["none", "ml2"])
+def test_rebuild_replays_the_sentinels_of_a_method_that_senses(tmp_path, learn):
+    """`safe-probe` learns from the readings streamed on the way too: its safety model and
+    its estimate hold the sentinels, and its probes say which regions it measured. A
+    restarted planner gets them back from the store's `sentinels`, in their place among
+    the measurements (before a later refit, with `ml2`)."""
+    s = validate({**SCENARIO, "scenario": {**SCENARIO["scenario"], "method": "safe-probe"},
+                  "gp": {"learn": learn, "refit_every": 8}})
+    cfg = AgentConfig.from_scenario(s, 1)
+    truth = field_of(s)
+    plan0, home0 = initial_plans(s)[0], homes(s)[0]
+    state = new_agent(cfg, plan0, home0)
+    store = Store(tmp_path / "agent-1.sqlite")
+    store.add_plan(0, "initial", state.plan)
+    # What the planner process stores (planner.flight.sensing and .stepping): each leg
+    # read every 0.02 on the way, each sentinel taken stored, then the step.
+    for _ in range(25):
+        a = state.position
+        for u in np.linspace(0, 1, 40)[1:-1]:
+            p = a + u * (state.plan[0] - a)
+            taken = len(state.sentinels)
+            changed = sense(state, p, float(truth(p[None, :])[0]))
+            if len(state.sentinels) > taken:
+                store.add_sentinel(state.step, *map(float, p), state.sentinels[-1][2])
+                store.set_meta(agent=snapshot(state))
+            if changed:
+                store.add_plan(state.step, "sentinel", state.plan)
+                break
+        point = state.plan[0]
+        result = step(state, point, float(truth(point[None, :])[0]))
+        store.add_measurement(result.measurement, result.step)
+        store.add_plan(state.step, "step", state.plan)
+        for refit in state.hypers[len(store.hypers()):]:
+            store.add_hyper(refit)
+        store.set_meta(agent=snapshot(state))
+    assert len(state.sentinels) > 3 and state.probes  # something to replay
+    assert learn == "none" or state.hypers
+    back = rebuild(cfg, store, plan0, home0)
+    store.close()
+    assert back.sentinels == state.sentinels
+    assert back.probes == state.probes and back.probing == state.probing
+    np.testing.assert_allclose(back.safety.mean, state.safety.mean, atol=1e-9)
+    np.testing.assert_allclose(back.mean, state.mean, atol=1e-9)
+    np.testing.assert_array_equal(back.plan, state.plan)

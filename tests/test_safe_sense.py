@@ -10,8 +10,6 @@ away as `safe-sense`'s do."""
 from __future__ import annotations
 
 import dataclasses
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -21,9 +19,7 @@ from planner.core.agent import AgentConfig, new_agent, sense, step
 from planner.core.methods import method_of
 from planner.flight.simulate import simulate
 from planner.scenario import validate
-from vehicle_io.ports import free_udp_ports
 
-GPHT = [sys.executable, "-m", "planner.cli"]
 SOURCE = {"kind": "sources", "sources": [{"x": 0.5, "y": 0.5, "strength": 3.0,
                                           "width": 0.08}]}
 
@@ -155,18 +151,3 @@ def test_probing_measures_inside_a_little_and_maps_the_region_better_than_turnin
     assert b["inside_count"] <= a["inside_count"] + len(st.probes)
     assert b["rmse"] < 0.9 * a["rmse"]
     assert b["path_exposure"] < 0.1 * simulate(s, "gp").team()["path_exposure"]
-
-
-@pytest.mark.flight
-@pytest.mark.parametrize("command", ["run", "plan"])
-def test_the_planner_process_refuses_a_method_that_senses(tmp_path, command):
-    cfg = tmp_path / "sense.toml"
-    cfg.write_text('[scenario]\nagents = 1\nn_trn = 5\nmethod = "safe-sense"\n')
-    args = ["--out", str(tmp_path / "out")]
-    if command == "plan":
-        args += ["--agent", "1", "--connect", f"udpout:127.0.0.1:{free_udp_ports(1)[0]}"]
-    r = subprocess.run([*GPHT, command, "--config", str(cfg), *args], capture_output=True,
-                       text=True, timeout=60)
-    assert r.returncode == 2, r.stderr
-    assert r.stderr.strip().count("\n") == 0 and "reads the sensor on the way" in r.stderr
-    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())

@@ -64,13 +64,11 @@ def cmd_plan(args) -> int:
 def _plan(args, link, signing_key: bytes | None) -> int:
     from planner.core.agent import AgentConfig
     from planner.flight.fly import Planner, PlanOptions
-    from planner.flight.stepping import require_flyable
     from planner.recording.flags import logger_from_args
     from planner.scenario import load
     from vehicle_io.signing import read_key
 
     s = load(args.config)
-    require_flyable(s.scenario.method)
     peers = tuple(_endpoint("--peers", p) for p in args.peers.split(",") if p.strip())
     peer_key = read_key(args.peer_key) if args.peer_key else None
     if not 1 <= args.agent <= s.scenario.agents:

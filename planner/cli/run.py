@@ -32,7 +32,6 @@ from planner.errors import GphtError
 from planner.flight import sitl
 from planner.flight.processes import ProcessGroup, gpht_command, wait_for_line
 from planner.flight.restore import rebuild
-from planner.flight.stepping import require_flyable
 from planner.flight.store import Store
 from planner.recording.rerun_log import WorldLogger, log_scores
 from planner.scenario import Scenario, field_of, homes, initial_plans, load
@@ -122,7 +121,6 @@ def sitl_homes(s: Scenario) -> list[tuple[float, float, float]]:
 
 def cmd_run(args) -> int:
     s = load(args.config)
-    require_flyable(s.scenario.method)
     n = s.scenario.agents
     fleet_sitl = sitl_of(args)
     if fleet_sitl is not None:

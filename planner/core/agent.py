@@ -174,6 +174,7 @@ def snapshot(state: AgentState) -> dict[str, object]:
         "deferred_once": sorted(state.deferred_once), "seen_messages": sorted(state.seen_messages),
         "intent": None if state.intent is None else state.intent.tolist(),
         "route": state.route.tolist(),
+        "probes": [list(p) for p in state.probes], "probing": state.probing,
     }
 
 
@@ -185,6 +186,9 @@ def resume(state: AgentState, snap: dict) -> None:
     state.deferred_once = {(float(x), float(y)) for x, y in snap["deferred_once"]}
     state.seen_messages = {(int(a), int(b)) for a, b in snap["seen_messages"]}
     state.route = np.array(snap["route"], dtype=float).reshape(-1, 2)
+    # (a snapshot stored before probes were kept has none)
+    state.probes = [(float(x), float(y)) for x, y in snap.get("probes", [])]
+    state.probing = bool(snap.get("probing", False))
     if snap["intent"] is not None:
         intent = np.array(snap["intent"], dtype=float).reshape(-1, 2)
         # The intended points go with the plan they were saved beside.
@@ -329,6 +333,11 @@ def step(
                       reordered, route)
 
 
+# Sentinel readings that may change one leg (the way to one planned point); past them
+# the leg is flown as planned, so that no hot region can turn a vehicle for ever.
+MAX_TURNS = 20
+
+
 def sense(state: AgentState, point: np.ndarray, value: float) -> bool:
     """A reading the sensor streamed on the way to plan[0], at `point`: not a measurement.
 
@@ -346,11 +355,8 @@ def sense(state: AgentState, point: np.ndarray, value: float) -> bool:
     point = np.asarray(point, dtype=float).reshape(2)
     if not (np.all(np.isfinite(point)) and np.isfinite(value)):
         return False
-    state.safety.add(point, float(value))
-    state.sentinels.append((float(point[0]), float(point[1]), float(value)))
+    add_sentinel(state, point, float(value))
     method = method_of(cfg.method)
-    if method.stream_noise > 0:
-        state.gp.add(point, float(value), extra_noise=method.stream_noise * state.gp.alpha**2)
     if state.probing:
         return False  # on its way into a region to measure it once
     if method.probes and _probe(state, point):
@@ -359,6 +365,19 @@ def sense(state: AgentState, point: np.ndarray, value: float) -> bool:
     plan, route = state.plan.copy(), state.route.copy()
     _replan(state)
     return not (np.array_equal(plan, state.plan) and np.array_equal(route, state.route))
+
+
+def add_sentinel(state: AgentState, point: np.ndarray, value: float) -> None:
+    """What a sentinel reading teaches, without acting on it: it joins the safety model,
+    the agent's list of sentinels and, with a method whose `stream_noise` is above 0,
+    the estimate too. `sense` calls it, and so does a restarted planner replaying the
+    sentinels it stored (`planner.flight.restore`)."""
+    assert state.safety is not None
+    state.safety.add(point, value)
+    state.sentinels.append((float(point[0]), float(point[1]), value))
+    method = method_of(state.config.method)
+    if method.stream_noise > 0:
+        state.gp.add(point, value, extra_noise=method.stream_noise * state.gp.alpha**2)
 
 
 def _probe(state: AgentState, point: np.ndarray) -> bool:

@@ -10,8 +10,9 @@ store before the planner acts on it; a restarted planner resumes from it.
 
 Its jobs each have a module: `planner.flight.uploading` (the mission on the vehicle),
 `matching` (reached events to planned points, points to readings), `progress` (points
-passed unreported), `stepping` (the agent step, stored before it is acted on) and
-`watching` (the link, the streams, the track, the mode). `restore` rebuilds a restarted
+passed unreported), `stepping` (the agent step, stored before it is acted on), `sensing`
+(readings streamed on the way, for a method that senses) and `watching` (the link, the
+streams, the track, the mode). `restore` rebuilds a restarted
 planner's state, `store` is the SQLite store, `peers` the radio link to the team.
 """
 
@@ -33,6 +34,7 @@ from planner.flight.peers import PeerLink
 from planner.flight.progress import Progress
 from planner.flight.readings import Tagger
 from planner.flight.restore import rebuild
+from planner.flight.sensing import Sensing
 from planner.flight.stepping import Stepping
 from planner.flight.store import Store
 from planner.flight.uploading import Uploading
@@ -70,11 +72,12 @@ class PlanOptions:
 
 
 @dataclass
-class Planner(Uploading, Matching, Progress, Stepping, Watching):
+class Planner(Uploading, Matching, Progress, Stepping, Sensing, Watching):
     """One vehicle's planner process. Its jobs are in their own modules (mixins, each with
     its own state): `Uploading` the mission, `Matching` reached events to planned points
     and readings, `Progress` catching points passed unreported, `Stepping` the agent on
-    each measurement, `Watching` the link and the vehicle. This class holds what they
+    each measurement, `Sensing` the readings streamed on the way, `Watching` the link
+    and the vehicle. This class holds what they
     share, resumes from the store, and runs the process: take-off, the loop, the way
     home and the outputs."""
 
@@ -205,7 +208,11 @@ class Planner(Uploading, Matching, Progress, Stepping, Watching):
             self.options.rerun.log_start(self.state)
         self.start_flying("initial" if self.state.step == 0 else "resume")
         while not self.done:
-            for ev in v.poll(0.02 if self.pending else 0.05):
+            # Shorter waits while a reached point waits for its reading, and with a
+            # method that senses on the way: its readings wait for the position after
+            # them, which is not an event, and a sentinel is worth no delay.
+            quick = self.pending or self.state.safety is not None
+            for ev in v.poll(0.02 if quick else 0.05):
                 if isinstance(ev, StatusText):
                     self.last_text = ev.text
                 if isinstance(ev, Reached):
@@ -215,6 +222,7 @@ class Planner(Uploading, Matching, Progress, Stepping, Watching):
                     self.on_reboot()
             if self.pending:
                 self.resolve()
+            self.watch_sensor()
             if self.peer_link is not None:
                 self.inbox.extend(self.peer_link.receive())
             self.log_track()
@@ -237,6 +245,7 @@ class Planner(Uploading, Matching, Progress, Stepping, Watching):
         self.on_board = None
         self.pending.clear()  # their readings' times belong to the old clock
         self.tagger.forget()
+        self.sensed_ms = self.sampled_ms = -1
         # A rebooted autopilot streams only its defaults: ask again now, not when the
         # position stream is seen stale.
         self.ask_streams()

@@ -1,10 +1,11 @@
 """Rebuild an agent from its durable record (the planner's SQLite store).
 
 The GP is exact and deterministic, so conditioning the stored measurements again in
-their stored order (and re-applying each stored prior and each refit of the
-hyperparameters at the point it was made) gives
-back the same estimate. A restarted planner resumes from it, and `gpht run` uses it to
-recover the estimate after every step for the error-per-step figures.
+their stored order (and re-applying each stored prior, each refit of the
+hyperparameters and each sentinel reading of a method that senses on the way, at the
+point it was made) gives back the same estimate and safety model. A restarted planner
+resumes from it, and `gpht run` uses it to recover the estimate after every step for the
+error-per-step figures.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from planner.core import learn
 from planner.core.agent import (
     AgentConfig,
     AgentState,
+    add_sentinel,
     condition,
     new_agent,
     resume,
@@ -39,12 +41,20 @@ def rebuild(
     stored = store.measurements()
     priors = store.priors()
     hypers = store.hypers()
-    next_prior = next_hyper = 0
-    current_step = None
+    sentinels = store.sentinels()
+    next_prior = next_hyper = next_sentinel = 0
+
+    def sentinels_after(count: int) -> None:
+        # A sentinel is read on the way to the next point: after the step's priors and
+        # refits, as `planner.core.agent.sense` comes after `step`.
+        nonlocal next_sentinel
+        while next_sentinel < len(sentinels) and sentinels[next_sentinel][0] == count:
+            _, x, y, value = sentinels[next_sentinel]
+            add_sentinel(state, np.array([x, y]), value)
+            next_sentinel += 1
+
+    sentinels_after(0)
     for i, sm in enumerate(stored):
-        if current_step is not None and sm.step != current_step and on_step:
-            on_step(current_step, state)
-        current_step = sm.step
         condition(state, sm.measurement)
         if sm.measurement.origin == config.agent:
             state.own.append(sm.measurement)
@@ -58,8 +68,9 @@ def rebuild(
         while next_hyper < len(hypers) and hypers[next_hyper][0] == i + 1:
             learn.apply(state, hypers[next_hyper][1])
             next_hyper += 1
-    if current_step is not None and on_step:
-        on_step(current_step, state)
+        if on_step and (i + 1 == len(stored) or stored[i + 1].step != sm.step):
+            on_step(sm.step, state)
+        sentinels_after(i + 1)
     state.step = len(state.own)
     latest = store.latest_plan()
     if latest is not None:

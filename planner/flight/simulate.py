@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from planner.core import exposure, metrics
-from planner.core.agent import AgentConfig, AgentState, new_agent, sense, step
+from planner.core.agent import MAX_TURNS, AgentConfig, AgentState, new_agent, sense, step
 from planner.core.record import AgentRecord, RunRecord
 from planner.scenario import Scenario, field_of, homes, initial_plans
 from planner.scenario.fields import Field
@@ -29,9 +29,6 @@ from vehicle_io.geodesy import GeoFrame
 
 if TYPE_CHECKING:  # the recorder's module loads only when a run records
     from planner.recording.rerun_log import RerunTarget
-
-
-MAX_TURNS = 20  # sentinel readings that may change one leg; past them it is flown as planned
 
 
 def fly_leg(state: AgentState, g: Field, spacing: float, read: Callable[[float], float],

@@ -16,20 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner.core.agent import snapshot, step
-from planner.core.methods import method_of
 from planner.core.sharing import Measurement, PeerMessage
-from planner.errors import InputError
 from planner.flight.readings import Tagged, plausible
-
-
-def require_flyable(method: str) -> None:
-    """Refuse, in one line, a method the planner process cannot fly yet: one that senses
-    on the way (`safe-sense`, `safe-probe`) needs every streamed reading handed to
-    `planner.core.agent.sense` and kept for a restart, which this process does not do."""
-    if method_of(method).senses:
-        raise InputError(f"method {method}: reads the sensor on the way, which gpht plan "
-                         "and gpht run do not feed it yet; fly safe-seek, or run "
-                         f"{method} offline (gpht sim, gpht compare)")
 
 
 @dataclass(kw_only=True)

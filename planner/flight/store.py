@@ -10,6 +10,8 @@ resume from:
 * `priors`: in sharing mode `average`, each change of the GP prior mean (a grid);
 * `hypers`: with `learn = "ml2"`, each refit of the GP's hyperparameters (alpha, beta,
   noise variance), after the measurements it was fitted on;
+* `sentinels`: with a method that senses on the way (`safe-sense`, `safe-probe`), each
+  streamed reading above the sentinel that it took, after the measurements stored so far;
 * `plans`: each version of the remaining plan (domain points) and why it changed;
 * `uploads`: each mission upload, with its outcome and decision latency;
 * `events`: anything else worth reading later (reconnects, errors, peers met);
@@ -44,6 +46,10 @@ CREATE TABLE IF NOT EXISTS priors (
 CREATE TABLE IF NOT EXISTS hypers (
     ord INTEGER PRIMARY KEY, after_measurements INTEGER NOT NULL, step INTEGER NOT NULL,
     n INTEGER NOT NULL, alpha REAL NOT NULL, beta REAL NOT NULL, noise REAL NOT NULL,
+    wall REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS sentinels (
+    ord INTEGER PRIMARY KEY, after_measurements INTEGER NOT NULL, step INTEGER NOT NULL,
+    x REAL NOT NULL, y REAL NOT NULL, value REAL NOT NULL, time_boot_ms INTEGER,
     wall REAL NOT NULL);
 CREATE TABLE IF NOT EXISTS plans (
     version INTEGER PRIMARY KEY, step INTEGER NOT NULL, reason TEXT NOT NULL,
@@ -133,6 +139,15 @@ class Store:
                             (n, refit.step, refit.n, refit.alpha, refit.beta, refit.noise,
                              time.time()))
 
+    def add_sentinel(self, step: int, x: float, y: float, value: float,
+                     time_boot_ms: int | None = None) -> None:
+        """A sentinel reading the agent took, after the measurements stored so far."""
+        n = self.db.execute("SELECT COUNT(*) FROM measurements").fetchone()[0]
+        with self.db:
+            self.db.execute("INSERT INTO sentinels (after_measurements, step, x, y, value, "
+                            "time_boot_ms, wall) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                            (n, step, x, y, value, time_boot_ms, time.time()))
+
     def add_plan(self, step: int, reason: str, points: np.ndarray) -> int:
         with self.db:
             cur = self.db.execute(
@@ -174,6 +189,11 @@ class Store:
         rows = self.db.execute(
             "SELECT after_measurements, step, n, alpha, beta, noise FROM hypers ORDER BY ord")
         return [(k, Refit(st, n, a, b, v)) for k, st, n, a, b, v in rows]
+
+    def sentinels(self) -> list[tuple[int, float, float, float]]:
+        """Each stored sentinel as (measurements stored before it, x, y, value)."""
+        return [tuple(r) for r in self.db.execute(
+            "SELECT after_measurements, x, y, value FROM sentinels ORDER BY ord")]
 
     def latest_plan(self) -> tuple[int, int, np.ndarray] | None:
         row = self.db.execute(

@@ -1,6 +1,7 @@
 """Real autopilots fly the planner: one agent with `gpht plan` (ArduCopter over TCP,
-PX4 over UDP), a planner killed and resumed, an autopilot rebooted mid-mission, and the
-4-agent team with sharing through `gpht run --sitl` / `--sitl-px4`. Stock parameters:
+PX4 over UDP), one with a method that senses on the way (`safe-probe`), a planner killed
+and resumed, an autopilot rebooted mid-mission, and the 4-agent team with sharing
+through `gpht run --sitl` / `--sitl-px4`. Stock parameters:
 nothing is tuned for the planner."""
 
 from __future__ import annotations
@@ -37,6 +38,12 @@ altitude_m = 15.0
 speed_m_s = 8.0
 acceptance_m = 1.0
 """
+
+# Home clear of the field's hot regions, where a vehicle climbing would take a dose no
+# method can avoid, and the readings on the way heeded.
+SENSE = ONE.replace('name = "sitl-one"', 'name = "sitl-sense"').replace(
+    'method = "gpht"', 'method = "safe-probe"').replace(
+    "altitude_m = 15.0", "altitude_m = 15.0\nhomes = [[0.95, 0.95]]")
 
 TEAM = ONE.replace('name = "sitl-one"', 'name = "sitl-team"').replace(
     "agents = 1", "agents = 4").replace('mode = "none"', 'mode = "data"\nR_c = 0.5').replace(
@@ -91,6 +98,27 @@ def test_one_agent_flies_the_mission(autopilot, tmp_path):
     assert ups and all(o in ("accepted", "verified") for o, _ in ups if not o.startswith("retry"))
     if autopilot == "px4":  # PX4 takes whole missions only
         assert all(t == "full" for _, t in ups)
+
+
+@pytest.mark.timeout(600)
+def test_one_agent_senses_on_the_way(autopilot, tmp_path):
+    """SITL has no sensor: the planner's virtual sensor reads the field along the track
+    the autopilot reports, and each such reading goes to `planner.core.agent.sense`."""
+    cfg = tmp_path / "sense.toml"
+    cfg.write_text(SENSE)
+    out = tmp_path / "run"
+    r = runner("one", autopilot, cfg, out, speedup_of(autopilot))
+    assert r.returncode == 0, logs(r, out)
+    db = check_flown(out, 8)
+    assert db.execute("SELECT COUNT(*) FROM sentinels").fetchone()[0] > 0
+    events = db.execute("SELECT kind, text FROM events ORDER BY id").fetchall()
+    turns = [k for k, (kind, _) in enumerate(events) if kind == "sentinel"]
+    assert turns, "a sentinel changed the plan"
+    for k in turns:  # and its mission went up
+        upload = next(text for kind, text in events[k + 1:] if kind == "upload")
+        assert upload.startswith("sentinel:")
+    assert all(o in ("accepted", "verified") for (o,) in db.execute(
+        "SELECT outcome FROM uploads") if not o.startswith("retry"))
 
 
 @pytest.mark.timeout(600)
