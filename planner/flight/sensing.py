@@ -5,7 +5,8 @@ vehicle, state, tagger, store, uploads and clock). Each round of the loop it pla
 readings the sensor streamed since the last round where the vehicle was when it took
 them (`vehicle_io.geotag.positions_at`, as a measurement's reading is placed) and hands
 them, oldest first, to the same `planner.core.agent.sense` that the offline simulator
-calls at each sample of a leg. A sentinel (a reading above `sentinel` x threshold) is
+calls at each sample of a leg (one whose next position has not come yet at the last
+position before it, `LEAD_MS`). A sentinel (a reading above `sentinel` x threshold) is
 stored before anything acts on it (a restarted planner replays it); when it changes the
 plan or the leg's route, the new mission goes up at once and the vehicle turns from
 where it is.
@@ -36,6 +37,11 @@ from planner.core.agent import MAX_TURNS, sense, snapshot
 from planner.flight.readings import MAX_GAP_MS, plausible
 from vehicle_io.geotag import positions_at
 from vehicle_io.items import waypoint_seq
+
+# A reading whose next position has not come yet is placed at the last one before it, if
+# that is at most this much older (a metre or two of flight): waiting for the next one
+# costs a round of the loop, which at a high speedup is metres more into the region.
+LEAD_MS = 200
 
 
 @dataclass(kw_only=True)
@@ -73,18 +79,22 @@ class Sensing:
         fixes = positions_at(t.position_history, times, MAX_GAP_MS)
         newest = t.position_history.latest
         for k, r in enumerate(new):
+            lat, lon = fixes.lat[k], fixes.lon[k]
             if not fixes.ok[k]:
-                if newest is not None and newest.time_boot_ms > r.time_boot_ms + MAX_GAP_MS:
+                before, _ = t.position_history.around(r.time_boot_ms)
+                if before is not None and r.time_boot_ms - before.time_boot_ms <= LEAD_MS:
+                    lat, lon = before.lat, before.lon
+                elif newest is not None and newest.time_boot_ms > r.time_boot_ms + MAX_GAP_MS:
                     self.sensed_ms = r.time_boot_ms  # a gap in the positions: never placed
                     continue
-                return  # placed once the position after it comes
+                else:
+                    return  # placed once the position after it comes
             self.sensed_ms = r.time_boot_ms
             # (a tenth of the period spare: a sensor's stamps jitter)
             if self.turns >= MAX_TURNS or r.time_boot_ms < self.sampled_ms + 900 / rate:
                 continue
             self.sampled_ms = r.time_boot_ms
-            x, y = (float(np.ravel(c)[0]) for c in self.frame.from_geodetic(
-                fixes.lat[k], fixes.lon[k]))
+            x, y = (float(np.ravel(c)[0]) for c in self.frame.from_geodetic(lat, lon))
             point = np.array([x, y])
             if np.any(point < self.config.lo) or np.any(point > self.config.hi):
                 continue
