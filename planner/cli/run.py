@@ -153,7 +153,6 @@ def cmd_run(args) -> int:
             kind = fleet_sitl.name
         rerun_args: list[object] = []
         if args.rerun == "on":
-            record_world(s, out, run_id, args.rerun_connect)
             rerun_args = ["--rerun", out]
             if args.rerun_connect:
                 rerun_args += ["--rerun-connect", args.rerun_connect]
@@ -168,6 +167,10 @@ def cmd_run(args) -> int:
             planners.append(group.start(argv, out / f"agent-{i}.log"))
         console.print(f"run {run_id}: {n} vehicles ({kind}, speedup "
                       f"{args.speedup:g}) in {out}")
+        if args.rerun == "on":
+            # While the planners start: the vehicles need not wait for the true field's
+            # recording (rerun's imports alone take about a second).
+            record_world(s, out, run_id, args.rerun_connect)
         total = n * s.scenario.n_trn
         with Progress(TextColumn("measurements"), BarColumn(), MofNCompleteColumn(),
                       TimeElapsedColumn(), console=console, transient=True) as bar:
