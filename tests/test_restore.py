@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 from planner.core.agent import AgentConfig, new_agent, sense, snapshot, step
+from planner.core.sharing import Measurement
+from planner.flight.fly import Planner, PlanOptions
 from planner.flight.restore import rebuild
 from planner.flight.store import Store
 from planner.scenario import field_of, homes, initial_plans, validate
@@ -39,7 +41,7 @@ def test_rebuild_restores_counters_and_method_bookkeeping(tmp_path):
         store.add_measurement(result.measurement, result.step)
         if result.plan_changed:
             store.add_plan(state.step, "relocated", state.plan)
-        store.set_meta(agent=snapshot(state))
+        store.set_snapshot(snapshot(state))
     assert state.relocations + state.deferred + state.order_changes > 1  # something to keep
     back = rebuild(cfg, store, plan0, home0)
     store.close()
@@ -76,7 +78,7 @@ def test_rebuild_replays_the_sentinels_of_a_method_that_senses(tmp_path, learn):
             changed = sense(state, p, float(truth(p[None, :])[0]))
             if len(state.sentinels) > taken:
                 store.add_sentinel(state.step, *map(float, p), state.sentinels[-1][2])
-                store.set_meta(agent=snapshot(state))
+                store.set_snapshot(snapshot(state))
             if changed:
                 store.add_plan(state.step, "sentinel", state.plan)
                 break
@@ -86,7 +88,7 @@ def test_rebuild_replays_the_sentinels_of_a_method_that_senses(tmp_path, learn):
         store.add_plan(state.step, "step", state.plan)
         for refit in state.hypers[len(store.hypers()):]:
             store.add_hyper(refit)
-        store.set_meta(agent=snapshot(state))
+        store.set_snapshot(snapshot(state))
     assert len(state.sentinels) > 3 and state.probes  # something to replay
     assert learn == "none" or state.hypers
     back = rebuild(cfg, store, plan0, home0)
@@ -96,3 +98,32 @@ def test_rebuild_replays_the_sentinels_of_a_method_that_senses(tmp_path, learn):
     np.testing.assert_allclose(back.safety.mean, state.safety.mean, atol=1e-9)
     np.testing.assert_allclose(back.mean, state.mean, atol=1e-9)
     np.testing.assert_array_equal(back.plan, state.plan)
+
+
+def test_a_restarted_planner_process_gets_its_snapshot_back(tmp_path):
+    """The planner process's own restart (`planner.flight.fly.Planner` on the store a
+    killed one left): the counters and `safe`'s bookkeeping come back, not only the
+    measurements. (The process once wrote its agent number over the snapshot as it
+    started, so a restarted planner lost them, and `safe-probe` then crashed on a plan
+    and intended points of different lengths.)"""
+    s = validate({**SCENARIO, "world": {"homes": [[0.95, 0.95]]}})
+    truth = field_of(s)
+    options = PlanOptions(agent=1, connect="udpout:127.0.0.1:9", out=tmp_path)
+    first = Planner(s, options)
+    first.peer_link = None  # no team: `take_step` sends nothing
+    # What `Stepping.measure` does with each reading: store it, then step.
+    for _ in range(25):
+        point = first.state.plan[0]
+        m = Measurement(1, first.state.step, *map(float, point), float(truth(point[None])[0]))
+        first.store.add_measurement(m, first.state.step)
+        first.take_step(m, 0.0, 0.0)
+    st = first.state
+    assert st.relocations + st.deferred + st.order_changes > 1  # something to keep
+    first.store.close()
+    back = Planner(s, options).state
+    assert back.step == st.step
+    np.testing.assert_array_equal(back.plan, st.plan)
+    np.testing.assert_array_equal(back.intent, st.intent)
+    for key in ("relocations", "relocation_failures", "order_changes", "detours",
+                "deferred", "deferred_once"):
+        assert getattr(back, key) == getattr(st, key), key

@@ -78,8 +78,8 @@ def rebuild(
         # the current step have been flown since.
         _, made_at, points = latest
         state.plan = points[max(0, state.step - made_at):]
-    snap = store.meta().get("agent")
-    if isinstance(snap, dict):
+    snap = store.snapshot()
+    if snap is not None:
         resume(state, snap)
     update_map(state)
     return state

@@ -106,10 +106,11 @@ class Sensing:
             if len(st.sentinels) == taken:
                 continue
             self.store.add_sentinel(st.step, x, y, value, r.time_boot_ms)
-            self.store.set_meta(agent=snapshot(st))  # probes, for a restart
+            if changed:
+                self.save_plan("sentinel")
+            self.store.set_snapshot(snapshot(st))  # the probes, for a restart
             if changed:
                 self.turns += 1
-                self.save_plan("sentinel")
                 self.event("sentinel", f"reading {value:.3g} at ({x:.3f}, {y:.3f}) "
                            + ("probes the region once" if st.probing else
                               "turns the leg away"))

@@ -80,7 +80,7 @@ class Stepping:
             self.peer_link.send(result.outbox)
         if result.plan_changed:
             self.save_plan(f"relocated {result.moved}")
-        self.store.set_meta(agent=snapshot(st))  # for a restart: see `restore.rebuild`
+        self.store.set_snapshot(snapshot(st))  # for a restart: see `restore.rebuild`
         if self.options.rerun is not None:
             self.unlogged = (result, sim_time)
         return result.plan_changed

@@ -17,7 +17,8 @@ resume from:
 * `events`: anything else worth reading later (reconnects, errors, peers met);
 * `track`: the positions the vehicle reported (vehicle time, lat, lon, height), which
   score a flight whose simulator knows no field (SITL) or a real one;
-* `meta`: scenario path, agent, run id, status.
+* `meta`: scenario path, agent, run id, status, and the agent's `snapshot` (what its
+  measurements do not give back: counters, the method's bookkeeping).
 """
 
 from __future__ import annotations
@@ -92,6 +93,10 @@ class Store:
         with self.db:
             for k, v in values.items():
                 self.db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (k, json.dumps(v)))
+
+    def set_snapshot(self, snap: dict[str, object]) -> None:
+        """The agent's snapshot (`planner.core.agent.snapshot`), for a restart."""
+        self.set_meta(snapshot=snap)
 
     def add_measurement(self, m: Measurement, step: int, lat: float | None = None,
                         lon: float | None = None, sim_time_s: float | None = None) -> bool:
@@ -172,6 +177,14 @@ class Store:
     # --- reads ---------------------------------------------------------------------------
     def meta(self) -> dict[str, object]:
         return {k: json.loads(v) for k, v in self.db.execute("SELECT key, value FROM meta")}
+
+    def snapshot(self) -> dict | None:
+        """The agent's last snapshot, or None. (A store written before the snapshot had a
+        key of its own keeps it under `agent`, where a restart then wrote the agent's
+        number over it.)"""
+        meta = self.meta()
+        snap = meta.get("snapshot", meta.get("agent"))
+        return snap if isinstance(snap, dict) else None
 
     def measurements(self) -> list[StoredMeasurement]:
         rows = self.db.execute(

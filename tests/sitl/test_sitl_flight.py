@@ -123,14 +123,17 @@ def test_one_agent_senses_on_the_way(autopilot, tmp_path):
 
 @pytest.mark.timeout(600)
 def test_planner_killed_and_resumed(autopilot, tmp_path):
-    cfg = tmp_path / "one.toml"
-    cfg.write_text(ONE)
+    """With `safe-probe`, whose restart needs its sentinels and its snapshot too (a
+    restarted one that lost its snapshot once crashed here on ArduCopter)."""
+    cfg = tmp_path / "sense.toml"
+    cfg.write_text(SENSE)
     out = tmp_path / "run"
     r = runner("kill", autopilot, cfg, out, speedup_of(autopilot))
     assert r.returncode == 0, logs(r, out)
     assert "planner killed" in r.stdout
     db = check_flown(out, 8)
     assert "resume" in kinds(db)
+    assert db.execute("SELECT COUNT(*) FROM sentinels").fetchone()[0] > 0
 
 
 @pytest.mark.timeout(600)
