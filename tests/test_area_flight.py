@@ -50,8 +50,10 @@ def _airborne(track) -> np.ndarray:
 
 
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("method", ["gpht", "safe"])
+@pytest.mark.parametrize("method", ["gpht", "safe", "safe-probe"])
 def test_a_site_is_flown_without_entering_a_no_fly_zone(tmp_path, method):
+    # `safe-probe` turns at its sentinels (70 times in one flight here) and probes, and
+    # each new leg keeps to the same limits.
     config = _site(tmp_path, method=method)
     s = load(config)
     out = tmp_path / "run"
