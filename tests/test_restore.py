@@ -25,14 +25,18 @@ SCENARIO = {
 }
 
 
-def test_rebuild_restores_counters_and_method_bookkeeping(tmp_path):
-    s = validate(SCENARIO)
+def fresh(s, tmp_path):
+    """(config, truth, initial plan, home, new agent, store holding its initial plan)."""
     cfg = AgentConfig.from_scenario(s, 1)
-    truth = field_of(s)
     plan0, home0 = initial_plans(s)[0], homes(s)[0]
     state = new_agent(cfg, plan0, home0)
     store = Store(tmp_path / "agent-1.sqlite")
     store.add_plan(0, "initial", state.plan)
+    return cfg, field_of(s), plan0, home0, state, store
+
+
+def test_rebuild_restores_counters_and_method_bookkeeping(tmp_path):
+    cfg, truth, plan0, home0, state, store = fresh(validate(SCENARIO), tmp_path)
     # What the planner process stores per step (planner.flight.fly.Planner.take_step).
     for _ in range(25):
         point = state.plan[0]
@@ -62,12 +66,7 @@ def test_rebuild_replays_the_sentinels_of_a_method_that_senses(tmp_path, learn):
     the measurements (before a later refit, with `ml2`)."""
     s = validate({**SCENARIO, "scenario": {**SCENARIO["scenario"], "method": "safe-probe"},
                   "gp": {"learn": learn, "refit_every": 8}})
-    cfg = AgentConfig.from_scenario(s, 1)
-    truth = field_of(s)
-    plan0, home0 = initial_plans(s)[0], homes(s)[0]
-    state = new_agent(cfg, plan0, home0)
-    store = Store(tmp_path / "agent-1.sqlite")
-    store.add_plan(0, "initial", state.plan)
+    cfg, truth, plan0, home0, state, store = fresh(s, tmp_path)
     # What the planner process stores (planner.flight.sensing and .stepping): each leg
     # read every 0.02 on the way, each sentinel taken stored, then the step.
     for _ in range(25):
@@ -78,9 +77,9 @@ def test_rebuild_replays_the_sentinels_of_a_method_that_senses(tmp_path, learn):
             changed = sense(state, p, float(truth(p[None, :])[0]))
             if len(state.sentinels) > taken:
                 store.add_sentinel(state.step, *map(float, p), state.sentinels[-1][2])
-                store.set_snapshot(snapshot(state))
             if changed:
                 store.add_plan(state.step, "sentinel", state.plan)
+                store.set_snapshot(snapshot(state))
                 break
         point = state.plan[0]
         result = step(state, point, float(truth(point[None, :])[0]))

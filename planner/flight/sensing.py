@@ -106,18 +106,17 @@ class Sensing:
             if len(st.sentinels) == taken:
                 continue
             self.store.add_sentinel(st.step, x, y, value, r.time_boot_ms)
-            if changed:
-                self.save_plan("sentinel")
-            self.store.set_snapshot(snapshot(st))  # the probes, for a restart
-            if changed:
-                self.turns += 1
-                self.event("sentinel", f"reading {value:.3g} at ({x:.3f}, {y:.3f}) "
-                           + ("probes the region once" if st.probing else
-                              "turns the leg away"))
-                self.upload("sentinel", since=r.received, keep=self.flown_items())
-                # What streamed while the mission went up is behind the vehicle now.
-                self.sensed_ms = max(self.sensed_ms, t.time_boot_ms or 0)
-                return
+            if not changed:
+                continue
+            self.turns += 1
+            self.save_plan("sentinel")
+            self.store.set_snapshot(snapshot(st))  # a probe, for a restart
+            self.event("sentinel", f"reading {value:.3g} at ({x:.3f}, {y:.3f}) "
+                       + ("probes the region once" if st.probing else "turns the leg away"))
+            self.upload("sentinel", since=r.received, keep=self.flown_items())
+            # What streamed while the mission went up is behind the vehicle now.
+            self.sensed_ms = max(self.sensed_ms, t.time_boot_ms or 0)
+            return
 
     def flown_items(self) -> int:
         """How many items of the mission on board the vehicle has flown: those before its
