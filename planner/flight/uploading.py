@@ -29,6 +29,11 @@ UPLOAD_ATTEMPTS = 5
 # a late copy of our own earlier request can start one, and an ACK carries no transfer id.
 TRANSIENT_RESULTS = (mavlink.MAV_MISSION_OPERATION_CANCELLED, mavlink.MAV_MISSION_ERROR,
                      mavlink.MAV_MISSION_DENIED)
+# After the second refusal in a row, wait this long before the next try, doubling each
+# time (1, 2, 4 s): PX4 refuses a new upload (MAV_MISSION_ERROR, "Busy") while a transfer
+# it was receiving is open, until that one times out (5 s of its clock), and a planner
+# killed mid-upload leaves one open for its successor.
+BUSY_BACKOFF_S = 1.0
 PASSED_LOOKBACK_MS = 3000  # vehicle time before an upload in which a point counts as passed
 
 
@@ -124,6 +129,9 @@ class Uploading:
                     record(f"failed: {exc}")
                     raise
                 record(f"retry {attempt}: {exc}")
+                if attempt >= 2:  # telemetry (and its events) keeps flowing meanwhile
+                    v.wait_until(lambda _t: False, BUSY_BACKOFF_S * 2 ** (attempt - 2),
+                                 "a busy mission transfer", quiet=True)
             except VehicleIOError as exc:
                 self.on_board = None
                 if self.holds(items):
