@@ -87,7 +87,7 @@ def own_count(path: Path, agent: int) -> int:
     if not path.exists():
         return 0
     try:
-        s = Store(path)
+        s = Store(path, read_only=True)
         try:
             return sum(1 for m in s.measurements() if m.measurement.origin == agent)
         finally:

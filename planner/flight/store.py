@@ -78,8 +78,16 @@ class StoredMeasurement:
 class Store:
     """The planner's SQLite file. Each write is committed before the method returns."""
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, read_only: bool = False) -> None:
+        """Open (and create) the store at `path`. `read_only` is for a reader beside the
+        planner that writes it (`gpht run`'s progress bar): it creates neither the file
+        nor its tables. A second writer would: two connections that both switch a new
+        file to write-ahead logging can deadlock, and SQLite then fails one of them at
+        once ("database is locked"), whatever its busy timeout."""
         self.path = Path(path)
+        if read_only:
+            self.db = sqlite3.connect(f"{self.path.resolve().as_uri()}?mode=ro", uri=True)
+            return
         self.db = sqlite3.connect(self.path, isolation_level=None)  # autocommit per statement
         self.db.execute("PRAGMA journal_mode=WAL")
         self.db.execute("PRAGMA synchronous=NORMAL")
