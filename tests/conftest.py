@@ -2,9 +2,18 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+
+from planner.flight.processes import SINGLE_THREADED
+
+# As `gpht` itself does (planner.cli.main), before numpy loads: one BLAS and OpenCV thread
+# in the tests that compute in process. Beside the other workers and their children,
+# threads only contend for the two cores.
+for _key, _value in SINGLE_THREADED.items():
+    os.environ.setdefault(_key, _value)
 
 REPO = Path(__file__).resolve().parents[1]
 
