@@ -61,8 +61,14 @@ def _map(ax, values, rec: RunRecord, title: str) -> None:
     _labels(ax, rec)
 
 
+# Fixed margins (figure fractions) that fit every figure's titles, tick labels and axis
+# labels, in domain units and in metres: `tight_layout` found about the same ones, and
+# measuring every text to do so took a third of the figures' time.
+MARGINS = {"left": 0.12, "right": 0.97, "bottom": 0.11, "top": 0.9, "wspace": 0.28}
+
+
 def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
+    fig.subplots_adjust(**MARGINS)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
