@@ -60,6 +60,14 @@ class Matching:
         hits = np.nonzero(np.all(self.state.plan == point, axis=1))[0]
         return int(hits[0]) if len(hits) else None
 
+    def in_plan(self, points: np.ndarray) -> np.ndarray:
+        """For each of `points`, whether it is still in the remaining plan (`slot_of` is
+        not None), in one comparison: the progress watch asks this at every poll."""
+        plan = self.state.plan
+        if len(points) == 0 or len(plan) == 0:
+            return np.zeros(len(points), dtype=bool)
+        return np.all(points[:, None, :] == plan[None, :, :], axis=2).any(axis=1)
+
     def nearest_reading(self, point: np.ndarray, ev: Reached | None = None) -> Tagged | None:
         """The unused reading taken nearest to `point` (see `planner.flight.readings`), around
         the vehicle time of reached event `ev` (the newest sample received before it),

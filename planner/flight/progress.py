@@ -53,7 +53,7 @@ class Progress:
         if self.last_reached is not None and self.last_reached[1] >= last.accepted:
             seq = max(seq, self.last_reached[0] + 1)  # reached events are more current
         ahead = [] if complete else last.points[max(0, seq - first):]
-        left = sum(self.slot_of(p) is not None for p in ahead)
+        left = int(self.in_plan(ahead).sum())
         # Only via-points ahead (a routed leg filled the window): the point they lead to
         # is in the next window, which is due now.
         vias_only = left == 0 and len(ahead) > 0
@@ -70,7 +70,7 @@ class Progress:
             if self.done:
                 return
             now = self.clock()
-            if any(self.slot_of(p) is not None for p in passed):
+            if self.in_plan(passed).any():
                 if self.refill_since is None:
                     self.refill_since = now
                 if now - self.refill_since < AHEAD_GRACE_S:
