@@ -22,7 +22,7 @@ from rerun.chunk import Chunk, RrdReader
 
 from planner.flight.simulate import simulate
 from planner.recording import replay
-from planner.recording.rerun_layout import FIELD_LEVELS, RUN_KINDS, views
+from planner.recording.rerun_layout import FIELD_LEVELS, RUN_KINDS, value_colors, views
 from planner.recording.rerun_log import (
     BATCH_STEPS,
     AgentLogger,
@@ -138,6 +138,18 @@ def test_every_plot_and_map_of_the_blueprint_has_data(tmp_path):
                      "measurements"):
             assert f"/agents/{i}/{leaf}" in paths
 
+
+
+@pytest.mark.parametrize("colormap", ["viridis", "magma"])
+def test_field_colours_are_matplotlibs(colormap):
+    """The recording's colours (OpenCV's tables) are matplotlib's colormap, to a unit,
+    across and beyond the range (clipped there)."""
+    from matplotlib import colormaps
+
+    values = np.linspace(-1.0, 3.0, 4001)
+    ours = value_colors(values, (0.0, 2.0), colormap).astype(int)
+    theirs = (colormaps[colormap](np.clip(values / 2.0, 0.0, 1.0))[:, :3] * 255).astype(int)
+    assert ours.shape == (4001, 3) and np.abs(ours - theirs).max() <= 1
 
 def test_estimate_is_a_field_image_whose_tooltip_names_the_field(tmp_path):
     """The estimate and the truth: colour classes on viridis over the field's range,

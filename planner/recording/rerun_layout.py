@@ -108,12 +108,17 @@ def level_classes(name: str, value_range: tuple[float, float], colormap: str,
 
 def value_colors(values: np.ndarray, value_range: tuple[float, float],
                  colormap: str = FIELD_COLORMAP) -> np.ndarray:
-    """RGB (m, 3) uint8 of `values` on `colormap` over `value_range`."""
-    from matplotlib import colormaps
+    """RGB (m, 3) uint8 of `values` on `colormap` over `value_range`. The colours are
+    OpenCV's tables of matplotlib's colormaps (the same 256 colours, to a unit): a
+    planner has OpenCV loaded for its circles, and matplotlib would cost it 0.4 s of
+    start-up for the colours alone."""
+    import cv2
 
     lo, hi = value_range
-    t = (np.asarray(values, dtype=float) - lo) / max(hi - lo, 1e-12)
-    return (colormaps[colormap](np.clip(t, 0.0, 1.0))[:, :3] * 255).astype(np.uint8)
+    t = np.clip((np.asarray(values, dtype=float) - lo) / max(hi - lo, 1e-12), 0.0, 1.0)
+    index = np.minimum((t * 256).astype(np.int64), 255).astype(np.uint8)  # as matplotlib
+    table = getattr(cv2, f"COLORMAP_{colormap.upper()}")
+    return cv2.applyColorMap(index.reshape(-1, 1), table)[:, 0, ::-1].copy()  # BGR to RGB
 
 
 def circle_strips(circles: np.ndarray, grid_shape: tuple[int, int], extent: Extent,
