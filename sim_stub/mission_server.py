@@ -13,9 +13,11 @@ timeout, each autopilot its own way (measured on SITL, docs/sitl-behaviours.md):
   an upload left silent for 8 s is CANCELLED. It requests with MISSION_REQUEST.
 - PX4 (mavlink_mission.cpp): the new mission replaces the old only once complete; an
   item out of sequence is ignored; the last item again after the ACK is ACKed again;
-  an upload left silent for 5 s ends with a text and no ACK. It requests with
-  MISSION_REQUEST until the ground station shows it speaks MISSION_ITEM_INT (or refuses
-  the request with MISSION_ACK UNSUPPORTED, as MAVSDK does).
+  an upload left silent for 5 s ends with a text and no ACK; a new MISSION_COUNT from
+  its partner once an item came is refused ("Busy", MAV_MISSION_ERROR) and restarts
+  that timeout, and the partner's MISSION_ACK OPERATION_CANCELLED ends the transfer.
+  It requests with MISSION_REQUEST until the ground station shows it speaks
+  MISSION_ITEM_INT (or refuses the request with MISSION_ACK UNSUPPORTED, as MAVSDK does).
 
 Geofences (mission type FENCE) go through the same upload, download and clear, with
 every request and ACK of the transfer carrying that type; what is stored and judged is
@@ -244,6 +246,9 @@ class MissionServer:
                 # (MAVSDK answers MISSION_REQUEST so, to get MISSION_REQUEST_INT).
                 self.int_mode = not self.int_mode
                 self._request(up, now)
+            elif (up is not None and up.peer == peer and not self.ardupilot
+                  and m.type == mavlink.MAV_MISSION_OPERATION_CANCELLED):
+                self.upload = None  # PX4: the partner cancelled; the old mission stays
             # otherwise the end of a download: nothing to do
         else:
             return False
@@ -259,6 +264,15 @@ class MissionServer:
     def _on_count(self, m, peer: tuple[int, int], now: float) -> None:
         mission_type = getattr(m, "mission_type", MISSION)
         if self._busy(peer, mission_type):
+            return
+        up = self.upload
+        if not self.ardupilot and up is not None and up.items:
+            # PX4, receiving from this very partner: its count again is welcome only
+            # before the first item (a lost request); later it is refused, and restarts
+            # the transfer's timeout. ArduPilot starts the upload again.
+            up.last_rx = now
+            self.text("WPM: REJ. CMD: Busy\t", mavlink.MAV_SEVERITY_CRITICAL)
+            self._ack(peer, mavlink.MAV_MISSION_ERROR, mission_type)
             return
         self.upload = None  # the same uploader may start again
         if mission_type == FENCE:

@@ -76,3 +76,27 @@ class StubProcess:
                 self.proc.wait()
         self._reader.join(5)
         return self.proc.returncode, "".join(self.lines)
+
+
+def leave_upload_open(v, items, received: int = 1, timeout: float = 20.0) -> None:
+    """On `v` (a `vehicle_io.client.Vehicle`), what a planner killed mid-upload leaves on
+    its vehicle: MISSION_COUNT for `items`, the first `received` of them sent as the
+    vehicle asks for them, then silence; returns once it asks for the next one."""
+    import time
+
+    target = (v.target_system, v.target_component)
+    deadline = time.monotonic() + timeout
+    asked = False
+    count_sent = -1.0
+    while time.monotonic() < deadline:
+        if not asked and time.monotonic() - count_sent > 1.0:  # lost, or sent too early
+            v.link.mav.mission_count_send(*target, len(items), 0)
+            count_sent = time.monotonic()
+        msg = v.link.recv(0.1)
+        if msg is None or msg.get_type() not in ("MISSION_REQUEST", "MISSION_REQUEST_INT"):
+            continue
+        asked = True
+        if msg.seq >= received:
+            return
+        v.link.mav.send(items[msg.seq].to_msg(*target, current=msg.seq == 0))
+    raise TimeoutError(f"the vehicle did not ask for item {received} within {timeout:g} s")

@@ -14,7 +14,9 @@ from vehicle_io.items import (
     FRAME_GLOBAL,
     FRAME_GLOBAL_RELATIVE_ALT,
     MissionItem,
+    as_stored,
     build_waypoint_mission,
+    waypoint,
     waypoint_seq,
 )
 from vehicle_io.mav import mavlink, mavutil
@@ -108,3 +110,27 @@ def test_geoframe_waypoints_round_trip():
     assert pts[0] == pytest.approx((geo.lat0, geo.lon0, 20.0))
     x, y = geo.from_geodetic(pts[1][0], pts[1][1])
     assert (float(x), float(y)) == pytest.approx((0.5, 0.25), abs=1e-9)
+
+
+def test_an_item_in_a_deprecated_int_frame_equals_the_same_item_in_its_frame():
+    """PX4 reports a waypoint sent in MAV_FRAME_GLOBAL_RELATIVE_ALT (3) as
+    MAV_FRAME_GLOBAL_RELATIVE_ALT_INT (6), the same frame by the MAVLink spec: a mission
+    read back from PX4 must equal the one sent (before, it never did, and checking what
+    the vehicle holds after a lost ACK always failed there)."""
+    sent = waypoint(1, -35.3632, 149.1652, 20.0, acceptance_m=1.0)
+    assert sent.frame == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT
+    back = MissionItem(**{**sent.__dict__, "frame": mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
+    assert back == sent and sent == back
+    amsl = MissionItem(**{**sent.__dict__, "frame": mavlink.MAV_FRAME_GLOBAL_INT})
+    assert amsl != sent  # altitude above sea level, not above home
+
+
+def test_arducopter_keeps_a_waypoints_delay_alone():
+    """AP_Mission (Copter) stores param1 of a NAV_WAYPOINT as whole seconds and drops
+    param2..4, so a mission read back from ArduCopter has them at 0; PX4 keeps them."""
+    sent = waypoint(1, -35.3632, 149.1652, 20.0, acceptance_m=1.0)
+    sent = MissionItem(**{**sent.__dict__, "param1": 2.7, "param4": 90.0})
+    kept = as_stored(sent, ARDUPILOT)
+    assert (kept.param1, kept.param2, kept.param3, kept.param4) == (2.0, 0.0, 0.0, 0.0)
+    assert (kept.lat, kept.lon, kept.alt, kept.frame) == (sent.lat, sent.lon, sent.alt, sent.frame)
+    assert as_stored(sent, PX4) == sent

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from planner.scenario import load
-from sim_stub.testing import free_udp_base
+from sim_stub.testing import free_udp_base, leave_upload_open
 from vehicle_io.autopilot import ARDUPILOT, PX4
 from vehicle_io.client import Vehicle
 from vehicle_io.errors import (
@@ -256,3 +256,23 @@ def test_transfers_survive_packet_loss(lossy_stub, geo, vehicle_factory):
     counters = next(line for line in lossy_stub.lines if line.startswith("vehicle 1 link"))
     fields = dict(kv.split("=") for kv in counters.split()[3:])
     assert int(fields["dropped_rx"]) + int(fields["dropped_tx"]) > 0  # loss did happen
+
+
+@pytest.mark.timeout(60)
+def test_an_upload_a_killed_planner_left_open_gives_way_to_the_next(stub, geo, vehicle_factory):
+    """A planner killed mid-upload and started again (same ids) finds its vehicle still
+    receiving the old transfer. ArduPilot starts the upload again at the new count. PX4
+    refuses it ("Busy"), and each refused count restarts PX4's 5 s timeout, so retries
+    alone fail until the planner gives up (as it once did on PX4 SITL): the refusal
+    cancels the old transfer (MISSION_ACK OPERATION_CANCELLED), and the next try goes
+    through at once. Before the fix that next try was refused too."""
+    v = vehicle_factory(stub.url(1), 1)
+    items = v.waypoint_mission(_points(geo, [(0.2, 0.2), (0.4, 0.3), (0.6, 0.5)]),
+                               acceptance_m=1.0)
+    leave_upload_open(v, items, received=1)
+    if stub.personality == "px4":
+        with pytest.raises(MissionRejectedError) as refused:
+            v.upload_mission(items)
+        assert refused.value.result == mavlink.MAV_MISSION_ERROR
+    assert v.upload_mission(items) == len(items)
+    assert v.holds_mission(items)

@@ -62,6 +62,9 @@ class Autopilot:
     fence_type_bit: int = 0
     fence_action_param: str = ""
     fence_actions: dict[str, int] | None = None
+    # ArduCopter keeps a waypoint's delay alone (param1, whole seconds) of its four params
+    # (AP_Mission packs an item in 15 bytes): a downloaded waypoint has param2..4 at 0.
+    waypoint_keeps_delay_only: bool = False
 
     @staticmethod
     def from_heartbeat(autopilot: int) -> Autopilot:
@@ -114,6 +117,7 @@ ARDUPILOT = Autopilot(
         "takeoff": "GUIDED",
     },
     takeoff_alt_param=None,
+    waypoint_keeps_delay_only=True,
     starts_with_mission_start=True,
     takeoff_mode="guided",
     partial_writes=True,

@@ -49,7 +49,7 @@ from .autopilot import Autopilot
 from .commands import CommandTx, ParamReadTx, ParamSetTx
 from .errors import CommandError, NotReachedError, VehicleIOError
 from .fence import Fence, fence_from_items, fence_items
-from .items import MissionItem, build_waypoint_mission, changed_span
+from .items import MissionItem, as_stored, build_waypoint_mission, changed_span
 from .link import AUTOPILOT_COMPONENT, DEFAULT_SOURCE_COMPONENT, DEFAULT_SOURCE_SYSTEM, Link
 from .mav import mavlink
 from .mission import (
@@ -500,6 +500,16 @@ class Vehicle:
                 span = None
         self.upload_mission(items, span=span)
         return "full" if span is None else f"partial {span[0]}..{span[1]}"
+
+    def holds_mission(self, items: Sequence[MissionItem]) -> bool:
+        """Whether the vehicle's mission is `items`, as its autopilot keeps them
+        (`items.as_stored`; ArduPilot's item 0 is its own home, not compared). Raises
+        what `download_mission` raises."""
+        ap = self.autopilot
+        got = [as_stored(it, ap) for it in self.download_mission()]
+        want = [as_stored(it, ap) for it in items]
+        skip = 1 if ap.home_is_item0 else 0
+        return len(got) == len(want) and got[skip:] == want[skip:]
 
     def download_mission(self, *, timeout: float = MISSION_TIMEOUT_S,
                          retries: int = MISSION_RETRIES,

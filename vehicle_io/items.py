@@ -31,6 +31,14 @@ _GLOBAL_FRAMES = {
     mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
 }
 
+# The deprecated _INT frames mean what the frames without the suffix mean (MISSION_ITEM_INT
+# carries integer lat/lon either way), and PX4 reports an item sent in frame 3 as 6.
+_SAME_FRAME = {
+    mavlink.MAV_FRAME_GLOBAL_INT: mavlink.MAV_FRAME_GLOBAL,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+}
+
 
 def _f32(v: float) -> float:
     return float(np.float32(v))
@@ -81,11 +89,15 @@ class MissionItem:
         return 0 if math.isnan(self.lon) else int(round(self.lon * self._scale))
 
     def __eq__(self, other: object) -> bool:
+        """Field by field (floats as float32, as on the wire), a deprecated _INT frame
+        equal to the frame it stands for."""
         if not isinstance(other, MissionItem):
             return NotImplemented
-        return all(
+        a_frame, b_frame = (_SAME_FRAME.get(f, f) for f in (self.frame, other.frame))
+        return a_frame == b_frame and all(
             _same(a, b) if isinstance(a, float) else a == b
-            for a, b in zip(astuple(self), astuple(other), strict=True)
+            for a, b in zip(astuple(replace(self, frame=0)), astuple(replace(other, frame=0)),
+                            strict=True)
         )
 
     def __hash__(self) -> int:
@@ -160,6 +172,14 @@ def build_waypoint_mission(
     for lat, lon, alt in pts:
         items.append(waypoint(len(items), lat, lon, alt, acceptance_m))
     return items
+
+
+def as_stored(item: MissionItem, autopilot: Autopilot) -> MissionItem:
+    """`item` as `autopilot` keeps it, and so reports it in a download."""
+    if autopilot.waypoint_keeps_delay_only and item.command == MAV_CMD_NAV_WAYPOINT:
+        return replace(item, param1=float(int(item.param1)), param2=0.0, param3=0.0,
+                       param4=0.0)
+    return item
 
 
 def waypoint_seq(autopilot: Autopilot, index: int) -> int:

@@ -162,6 +162,14 @@ class UploadTx(_MissionTx):
                 # already has, or a late copy) with this, and goes on with the upload:
                 # it asks for the item it wants again.
                 return
+            if msg.type == mavlink.MAV_MISSION_ERROR and not self.requested:
+                # PX4 refuses a new count from the partner of a transfer it is still
+                # receiving ("Busy"): ours, left open by a planner killed mid-upload and
+                # started again with the same ids. Every refused count restarts its 5 s
+                # timeout, so retrying alone never ends it: the protocol's cancel does.
+                self.mav.mission_ack_send(self.target_system, self.target_component,
+                                          mavlink.MAV_MISSION_OPERATION_CANCELLED,
+                                          self.mission_type)  # fmt: skip
             name = _result_name(msg.type)
             raise MissionRejectedError(
                 f"{self.what} rejected by system {self.target_system}: {name}", msg.type, name

@@ -30,9 +30,9 @@ UPLOAD_ATTEMPTS = 5
 TRANSIENT_RESULTS = (mavlink.MAV_MISSION_OPERATION_CANCELLED, mavlink.MAV_MISSION_ERROR,
                      mavlink.MAV_MISSION_DENIED)
 # After the second refusal in a row, wait this long before the next try, doubling each
-# time (1, 2, 4 s): PX4 refuses a new upload (MAV_MISSION_ERROR, "Busy") while a transfer
-# it was receiving is open, until that one times out (5 s of its clock), and a planner
-# killed mid-upload leaves one open for its successor.
+# time (1, 2, 4 s): a transfer that is not ours (another ground station's) may take a
+# while. One that is ours, left open by a planner killed mid-upload, the vehicle client
+# cancels at the first refusal (`vehicle_io.mission.UploadTx`), so the second try takes.
 BUSY_BACKOFF_S = 1.0
 PASSED_LOOKBACK_MS = 3000  # vehicle time before an upload in which a point counts as passed
 
@@ -169,15 +169,12 @@ class Uploading:
                              + ("" if latency is None else f", {latency:.1f} ms"))
 
     def holds(self, items: list) -> bool:
-        """Whether the vehicle's mission is `items` (ArduPilot reports its own home as
-        item 0, so that one is not compared)."""
+        """Whether the vehicle's mission is `items` (False when it cannot be read)."""
         assert self.vehicle is not None
         try:
-            got = self.vehicle.download_mission()
+            return self.vehicle.holds_mission(items)
         except VehicleIOError:
             return False
-        skip = 1 if self.vehicle.autopilot.home_is_item0 else 0
-        return len(got) == len(items) and got[skip:] == list(items[skip:])
 
     def set_current(self, index: int) -> None:
         """Make waypoint `index` of the mission current; on a lossy link the command may
