@@ -147,7 +147,7 @@ def run() -> None:
     best, rates = largest_speedup()
     detail = ", ".join(f"x{k:g}: {r:.0f}" for k, r in rates.items())
     top = "at least " if best == max(rates) else ""
-    print(f"stub: 4 vehicles keep their physics step (0.05 s) up to speedup {top}x{best:g} "
+    print(f"stub: 4 vehicles keep their physics step (0.02 s) up to speedup {top}x{best:g} "
           f"(achieved sim/wall rate {detail})")
 
 

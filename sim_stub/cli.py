@@ -74,11 +74,8 @@ def add_parser(sub) -> None:
     p.add_argument("--upload-timeout", type=float, default=None, metavar="S",
                    help="wall seconds without a mission item before an open upload is "
                         "given up (default: the personality's, ArduPilot 8, PX4 5)")
-    # 20 Hz: at 10 m/s a vehicle moves 0.5 m a step, half the default acceptance radius,
-    # and a leg still ends on its waypoint (the last step lands on it). The steps are most
-    # of the stub's CPU: 0.02 s took 8.2 CPU-s in the default run, 0.05 s 5.9.
-    p.add_argument("--step", type=float, default=0.05,
-                   help="physics step in simulated seconds (default 0.05)")
+    p.add_argument("--step", type=float, default=0.02,
+                   help="physics step in simulated seconds (default 0.02)")
     p.add_argument("--truth-log", default=None, metavar="FILE",
                    help="write true positions and events as JSON lines")
     p.add_argument("--signing-key", default=None, metavar="FILE",
