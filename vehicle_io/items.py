@@ -177,8 +177,8 @@ def build_waypoint_mission(
 def as_stored(item: MissionItem, autopilot: Autopilot) -> MissionItem:
     """`item` as `autopilot` keeps it, and so reports it in a download."""
     if autopilot.waypoint_keeps_delay_only and item.command == MAV_CMD_NAV_WAYPOINT:
-        return replace(item, param1=float(int(item.param1)), param2=0.0, param3=0.0,
-                       param4=0.0)
+        delay = float(int(item.param1)) if math.isfinite(item.param1) else item.param1
+        return replace(item, param1=delay, param2=0.0, param3=0.0, param4=0.0)
     return item
 
 
