@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 from vehicle_io.ports import free_udp_ports
@@ -82,8 +83,6 @@ def leave_upload_open(v, items, received: int = 1, timeout: float = 20.0) -> Non
     """On `v` (a `vehicle_io.client.Vehicle`), what a planner killed mid-upload leaves on
     its vehicle: MISSION_COUNT for `items`, the first `received` of them sent as the
     vehicle asks for them, then silence; returns once it asks for the next one."""
-    import time
-
     target = (v.target_system, v.target_component)
     deadline = time.monotonic() + timeout
     asked = False

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import astuple, dataclass, field, replace
+from dataclasses import astuple, dataclass, field, fields, replace
 
 import numpy as np
 
@@ -93,12 +93,14 @@ class MissionItem:
         equal to the frame it stands for."""
         if not isinstance(other, MissionItem):
             return NotImplemented
-        a_frame, b_frame = (_SAME_FRAME.get(f, f) for f in (self.frame, other.frame))
-        return a_frame == b_frame and all(
+        return all(
             _same(a, b) if isinstance(a, float) else a == b
-            for a, b in zip(astuple(replace(self, frame=0)), astuple(replace(other, frame=0)),
-                            strict=True)
+            for a, b in zip(self._fields(), other._fields(), strict=True)
         )
+
+    def _fields(self) -> tuple:
+        return tuple(_SAME_FRAME.get(v, v) if name == "frame" else v
+                     for name, v in zip(_FIELD_NAMES, astuple(self), strict=True))
 
     def __hash__(self) -> int:
         return hash((self.seq, self.command, self.x_int, self.y_int))
@@ -172,6 +174,9 @@ def build_waypoint_mission(
     for lat, lon, alt in pts:
         items.append(waypoint(len(items), lat, lon, alt, acceptance_m))
     return items
+
+
+_FIELD_NAMES = tuple(f.name for f in fields(MissionItem))
 
 
 def as_stored(item: MissionItem, autopilot: Autopilot) -> MissionItem:

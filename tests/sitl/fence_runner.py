@@ -11,14 +11,10 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 
-from planner.flight import sitl
-from planner.flight.processes import ProcessGroup
-from vehicle_io.client import Vehicle
+from sitl_support import HOME, one_vehicle
+
 from vehicle_io.fence import Fence
-
-HOME = (-35.363262, 149.165237, 584.0)  # ArduPilot SITL's default home (CMAC)
 
 
 def survey_fence() -> Fence:
@@ -33,32 +29,21 @@ def survey_fence() -> Fence:
 
 
 def main(kind: str, out: str, speedup: float) -> int:
-    folder = Path(out)
-    folder.mkdir(parents=True, exist_ok=True)
-    fleet = sitl.found_fleet(kind, speedup)
-    group = ProcessGroup()
-    try:
-        inst = sitl.start(fleet, [1], [HOME], folder, group)[0]
-        v = Vehicle.connect(inst.connect, target_system=inst.system_id, timeout=60)
-        try:
-            fence = survey_fence()
-            sent = v.upload_fence(fence)
-            back = v.download_fence()
-            v.enable_fence("rtl")
-            ap = v.autopilot
-            names = [n for n in (ap.fence_enable_param, ap.fence_type_param,
-                                 ap.fence_action_param) if n]  # fmt: skip
-            params = {n: v.get_param(n) for n in names}
-            # PX4 SITL keeps its fence (dataman) in the build's rootfs across runs: one
-            # left there would refuse the next flights' missions.
-            v.clear_fence()
-        finally:
-            v.close()
-        print(json.dumps({"sent": sent, "fence": fence_json(fence), "back": fence_json(back),
-                          "params": params}), flush=True)  # fmt: skip
-        return 0
-    finally:
-        group.stop_all()
+    with one_vehicle(kind, out, speedup) as v:
+        fence = survey_fence()
+        sent = v.upload_fence(fence)
+        back = v.download_fence()
+        v.enable_fence("rtl")
+        ap = v.autopilot
+        names = [n for n in (ap.fence_enable_param, ap.fence_type_param,
+                             ap.fence_action_param) if n]  # fmt: skip
+        params = {n: v.get_param(n) for n in names}
+        # PX4 SITL keeps its fence (dataman) in the build's rootfs across runs: one
+        # left there would refuse the next flights' missions.
+        v.clear_fence()
+    print(json.dumps({"sent": sent, "fence": fence_json(fence), "back": fence_json(back),
+                      "params": params}), flush=True)  # fmt: skip
+    return 0
 
 
 def fence_json(f: Fence) -> dict:

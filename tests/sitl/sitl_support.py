@@ -3,15 +3,27 @@ private network namespace (SITL binds every interface, so it never runs outside 
 
 from __future__ import annotations
 
+import contextlib
+import json
 import shutil
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 from planner.flight import sitl
+from planner.flight.processes import ProcessGroup
+from vehicle_io.client import Vehicle
 
 REPO = Path(__file__).resolve().parents[2]
 RUNNER = Path(__file__).with_name("sitl_runner.py")
+HOME = (-35.363262, 149.165237, 584.0)  # ArduPilot SITL's default home (CMAC)
+
+
+def speedup_of(autopilot: str) -> float:
+    """ArduCopter SITL is lockstep (a slow machine only slows it); PX4's SIH runs against
+    the clock and misses its deadlines on 2 busy cores at high speedups."""
+    return 10.0 if autopilot == "ardupilot" else 3.0
 
 
 def missing(kind: str) -> str | None:
@@ -39,3 +51,31 @@ def runner(case: str, kind: str, config: Path, out: Path, speedup: float = 10.0,
     """`sitl_runner.py` (one planner on one SITL instance) inside a namespace."""
     return in_namespace(sys.executable, RUNNER, case, kind, config, out, speedup,
                         timeout=timeout)
+
+
+def runner_json(script: Path, autopilot: str, out: Path, timeout: float = 240.0) -> dict:
+    """Run a one-vehicle runner `script` (`script AUTOPILOT OUT SPEEDUP`) inside a
+    namespace; the JSON line it printed last."""
+    r = in_namespace(sys.executable, script, autopilot, out, speedup_of(autopilot),
+                     timeout=timeout)  # fmt: skip
+    assert r.returncode == 0, r.stdout + r.stderr
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+@contextlib.contextmanager
+def one_vehicle(kind: str, out: str, speedup: float) -> Iterator[Vehicle]:
+    """Inside the namespace: one SITL instance of `kind` at `HOME` (started by
+    `planner.flight.sitl`, as `gpht run --sitl` does) and a `Vehicle` connected to it.
+    Stops both, the instance by pid."""
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    group = ProcessGroup()
+    try:
+        inst = sitl.start(sitl.found_fleet(kind, speedup), [1], [HOME], folder, group)[0]
+        v = Vehicle.connect(inst.connect, target_system=inst.system_id, timeout=60)
+        try:
+            yield v
+        finally:
+            v.close()
+    finally:
+        group.stop_all()

@@ -4,12 +4,10 @@ ArduCopter SITL, and PX4 SITL (SIH) where it is built."""
 
 from __future__ import annotations
 
-import json
-import sys
 from pathlib import Path
 
 import pytest
-from sitl_support import in_namespace
+from sitl_support import runner_json
 
 RUNNER = Path(__file__).with_name("fence_runner.py")
 
@@ -23,11 +21,7 @@ def close(a, b) -> bool:
 
 @pytest.mark.timeout(300)
 def test_fence_round_trip_and_enable(autopilot, tmp_path):
-    speedup = 10.0 if autopilot == "ardupilot" else 3.0
-    r = in_namespace(sys.executable, RUNNER, autopilot, tmp_path / "run", speedup,
-                     timeout=240)  # fmt: skip
-    assert r.returncode == 0, r.stdout + r.stderr
-    got = json.loads(r.stdout.strip().splitlines()[-1])
+    got = runner_json(RUNNER, autopilot, tmp_path / "run")
     assert got["sent"] == 4 + 4 + 1
     for key in ("inclusions", "exclusions", "circles"):
         assert close(got["back"][key], got["fence"][key]), (key, got)

@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from sitl_support import REPO, runner
+from sitl_support import REPO, runner, speedup_of
 
 from planner.flight import sitl
 
@@ -50,12 +50,6 @@ TEAM = ONE.replace('name = "sitl-one"', 'name = "sitl-team"').replace(
     "n_trn = 8", "n_trn = 6")
 
 
-def speedup_of(autopilot: str) -> float:
-    """ArduCopter SITL is lockstep (a slow machine only slows it); PX4's SIH runs against
-    the clock and misses its deadlines on 2 busy cores at high speedups."""
-    return 10.0 if autopilot == "ardupilot" else 3.0
-
-
 def logs(r: subprocess.CompletedProcess, out: Path) -> str:
     """What went wrong, for an assertion message: the runner's and the planner's output."""
     log = out / "agent-1.log"
@@ -86,14 +80,21 @@ def check_flown(out: Path, n: int) -> sqlite3.Connection:
     return db
 
 
+
+def fly(case: str, autopilot: str, tmp_path: Path, scenario: str
+        ) -> tuple[str, sqlite3.Connection]:
+    """Case `case` of the SITL runner on `scenario` (TOML text), one agent of 8 points:
+    the runner's output and the planner's store, checked as flown (`check_flown`)."""
+    cfg = tmp_path / "scenario.toml"
+    cfg.write_text(scenario)
+    out = tmp_path / "run"
+    r = runner(case, autopilot, cfg, out, speedup_of(autopilot))
+    assert r.returncode == 0, logs(r, out)
+    return r.stdout, check_flown(out, 8)
+
 @pytest.mark.timeout(600)
 def test_one_agent_flies_the_mission(autopilot, tmp_path):
-    cfg = tmp_path / "one.toml"
-    cfg.write_text(ONE)
-    out = tmp_path / "run"
-    r = runner("one", autopilot, cfg, out, speedup_of(autopilot))
-    assert r.returncode == 0, logs(r, out)
-    db = check_flown(out, 8)
+    _, db = fly("one", autopilot, tmp_path, ONE)
     ups = list(db.execute("SELECT outcome, transfer FROM uploads"))
     assert ups and all(o in ("accepted", "verified") for o, _ in ups if not o.startswith("retry"))
     if autopilot == "px4":  # PX4 takes whole missions only
@@ -104,12 +105,7 @@ def test_one_agent_flies_the_mission(autopilot, tmp_path):
 def test_one_agent_senses_on_the_way(autopilot, tmp_path):
     """SITL has no sensor: the planner's virtual sensor reads the field along the track
     the autopilot reports, and each such reading goes to `planner.core.agent.sense`."""
-    cfg = tmp_path / "sense.toml"
-    cfg.write_text(SENSE)
-    out = tmp_path / "run"
-    r = runner("one", autopilot, cfg, out, speedup_of(autopilot))
-    assert r.returncode == 0, logs(r, out)
-    db = check_flown(out, 8)
+    _, db = fly("one", autopilot, tmp_path, SENSE)
     assert db.execute("SELECT COUNT(*) FROM sentinels").fetchone()[0] > 0
     events = db.execute("SELECT kind, text FROM events ORDER BY id").fetchall()
     turns = [k for k, (kind, _) in enumerate(events) if kind == "sentinel"]
@@ -125,30 +121,20 @@ def test_one_agent_senses_on_the_way(autopilot, tmp_path):
 def test_planner_killed_and_resumed(autopilot, tmp_path):
     """With `safe-probe`, whose restart needs its sentinels and its snapshot too (a
     restarted one that lost its snapshot once crashed here on ArduCopter)."""
-    cfg = tmp_path / "sense.toml"
-    cfg.write_text(SENSE)
-    out = tmp_path / "run"
-    r = runner("kill", autopilot, cfg, out, speedup_of(autopilot))
-    assert r.returncode == 0, logs(r, out)
-    assert "planner killed" in r.stdout
-    db = check_flown(out, 8)
+    stdout, db = fly("kill", autopilot, tmp_path, SENSE)
+    assert "planner killed" in stdout
     assert "resume" in kinds(db)
     assert db.execute("SELECT COUNT(*) FROM sentinels").fetchone()[0] > 0
 
 
 @pytest.mark.timeout(600)
 def test_autopilot_rebooted_mid_mission(autopilot, tmp_path):
-    cfg = tmp_path / "one.toml"
-    cfg.write_text(ONE)
-    out = tmp_path / "run"
-    r = runner("reboot", autopilot, cfg, out, speedup_of(autopilot))
-    assert r.returncode == 0, logs(r, out)
-    db = check_flown(out, 8)
+    stdout, db = fly("reboot", autopilot, tmp_path, ONE)
     if autopilot == "px4":
         # PX4 refuses to reboot an armed vehicle (MAV_RESULT_DENIED), forced or not
-        assert "reboot ack 2" in r.stdout and "reboot" not in kinds(db)
+        assert "reboot ack 2" in stdout and "reboot" not in kinds(db)
         return
-    assert "reboot ack 0" in r.stdout
+    assert "reboot ack 0" in stdout
     assert "reboot" in kinds(db)
     uploads = [t for (t,) in db.execute("SELECT text FROM events WHERE kind = 'upload'")]
     assert any(t.startswith("after reboot") for t in uploads)

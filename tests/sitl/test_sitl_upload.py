@@ -7,23 +7,17 @@ ArduCopter SITL, and PX4 SITL (SIH) where it is built."""
 
 from __future__ import annotations
 
-import json
-import sys
 from pathlib import Path
 
 import pytest
-from sitl_support import in_namespace
+from sitl_support import runner_json
 
 RUNNER = Path(__file__).with_name("upload_runner.py")
 
 
 @pytest.mark.timeout(300)
 def test_an_upload_left_open_gives_way_to_the_next(autopilot, tmp_path):
-    speedup = 10.0 if autopilot == "ardupilot" else 3.0
-    r = in_namespace(sys.executable, RUNNER, autopilot, tmp_path / "run", speedup,
-                     timeout=240)  # fmt: skip
-    assert r.returncode == 0, r.stdout + r.stderr
-    got = json.loads(r.stdout.strip().splitlines()[-1])
+    got = runner_json(RUNNER, autopilot, tmp_path / "run")
     expected = ["MAV_MISSION_ERROR", "accepted"] if autopilot == "px4" else ["accepted"]
     assert got["tries"] == expected, got
     assert got["on_board"], got

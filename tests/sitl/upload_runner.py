@@ -11,46 +11,31 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 
-from planner.flight import sitl
-from planner.flight.processes import ProcessGroup
+from sitl_support import HOME, one_vehicle
+
 from sim_stub.testing import leave_upload_open
-from vehicle_io.client import Vehicle
 from vehicle_io.errors import MissionRejectedError
-
-HOME = (-35.363262, 149.165237, 584.0)  # ArduPilot SITL's default home (CMAC)
 
 
 def main(kind: str, out: str, speedup: float) -> int:
-    folder = Path(out)
-    folder.mkdir(parents=True, exist_ok=True)
-    fleet = sitl.found_fleet(kind, speedup)
-    group = ProcessGroup()
-    try:
-        inst = sitl.start(fleet, [1], [HOME], folder, group)[0]
-        v = Vehicle.connect(inst.connect, target_system=inst.system_id, timeout=60)
-        try:
-            lat, lon, _ = HOME
-            points = [(lat + 2e-4 * k, lon + 1e-4 * k, 20.0) for k in range(1, 5)]
-            items = v.waypoint_mission(points, acceptance_m=1.0)
-            leave_upload_open(v, items, received=1)
-            tries = []
-            for _ in range(2):
-                try:
-                    v.upload_mission(items)
-                    tries.append("accepted")
-                    break
-                except MissionRejectedError as exc:
-                    tries.append(exc.result_name)
-            on_board = v.holds_mission(items)
-            v.clear_mission()  # PX4 SITL keeps its mission in the build's rootfs
-        finally:
-            v.close()
-        print(json.dumps({"tries": tries, "on_board": on_board}), flush=True)
-        return 0
-    finally:
-        group.stop_all()
+    with one_vehicle(kind, out, speedup) as v:
+        lat, lon, _ = HOME
+        points = [(lat + 2e-4 * k, lon + 1e-4 * k, 20.0) for k in range(1, 5)]
+        items = v.waypoint_mission(points, acceptance_m=1.0)
+        leave_upload_open(v, items, received=1)
+        tries = []
+        for _ in range(2):
+            try:
+                v.upload_mission(items)
+                tries.append("accepted")
+                break
+            except MissionRejectedError as exc:
+                tries.append(exc.result_name)
+        on_board = v.holds_mission(items)
+        v.clear_mission()  # PX4 SITL keeps its mission in the build's rootfs
+    print(json.dumps({"tries": tries, "on_board": on_board}), flush=True)
+    return 0
 
 
 if __name__ == "__main__":
