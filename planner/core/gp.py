@@ -83,6 +83,23 @@ def grid_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     return xs.copy(), ys.copy()
 
 
+# Row blocks of a lower-triangular product: 4 skip 3/8 of its multiplications.
+_BLOCKS = 4
+
+
+def _lower_sum_sq(M: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """sum_j ((M K)_j)^2, the column sums of squares of M K, for M lower triangular
+    (L^-1): each block of M's rows multiplies only the rows of K its non-zeros meet."""
+    n = M.shape[0]
+    out = np.zeros(K.shape[1])
+    step = -(-n // _BLOCKS)
+    for r0 in range(0, n, step):
+        r1 = min(n, r0 + step)
+        V = M[r0:r1, :r1] @ K[:r1]
+        out += np.einsum("ij,ij->j", V, V)
+    return out
+
+
 class _GridRows:
     """The kernel rows k(x_i, X*) on a regular grid, kept as their separable factors."""
 
@@ -104,16 +121,16 @@ class _GridRows:
         return ((self.ey[:m].T * (self.scale * w)) @ self.ex[:m]).ravel()
 
     def sum_sq(self, M: np.ndarray) -> np.ndarray:
-        """sum_j ((M K*)_j)^2 over the rows of M (m x n, K* the first n kernel rows), as
-        a flat n_test vector; K* is formed a band of grid rows at a time."""
+        """sum_j ((M K*)_j)^2 over the rows of M (n x n, lower triangular; K* the first n
+        kernel rows), as a flat n_test vector; K* is formed a band of grid rows at a
+        time."""
         n, nx, ny = M.shape[1], len(self.xs), len(self.ys)
         out = np.empty(nx * ny)
         band = max(1, CHUNK_VALUES // max(1, n * nx))
         for b0 in range(0, ny, band):
             b1 = min(ny, b0 + band)
             K = (self.ey[:n, b0:b1, None] * self.ex[:n, None, :]).reshape(n, -1)
-            V = M @ K
-            out[b0 * nx:b1 * nx] = np.einsum("ij,ij->j", V, V) * self.scale**2
+            out[b0 * nx:b1 * nx] = _lower_sum_sq(M, K) * self.scale**2
         return out
 
     def grown(self, capacity: int, n: int) -> _GridRows:
@@ -139,9 +156,7 @@ class _DenseRows:
         return w @ self.rows[: len(w)]
 
     def sum_sq(self, M: np.ndarray) -> np.ndarray:
-        n = M.shape[1]
-        V = M @ self.rows[:n]
-        return np.einsum("ij,ij->j", V, V)
+        return _lower_sum_sq(M, self.rows[: M.shape[1]])
 
     def grown(self, capacity: int, n: int) -> _DenseRows:
         d = _DenseRows(self.test_points, self.alpha, self.beta, capacity)

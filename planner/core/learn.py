@@ -40,25 +40,38 @@ class Refit:
     noise: float
 
 
-def neg_log_marginal_likelihood(theta: np.ndarray, d2: np.ndarray, y: np.ndarray
-                                ) -> tuple[float, np.ndarray]:
+def neg_log_marginal_likelihood(theta: np.ndarray, d2: np.ndarray, y: np.ndarray,
+                                gradient: bool = True) -> tuple[float, np.ndarray]:
     """-log p(y | X) and its gradient in theta = (log alpha, log beta, log sigma_n^2);
-    `d2` is the matrix of squared distances between the measurement points."""
-    from scipy.linalg import cho_factor, cho_solve  # scipy: loaded only when learning
+    `d2` is the matrix of squared distances between the measurement points. Without
+    `gradient`, the gradient returned is zeros and costs nothing.
+
+    LAPACK is called directly (Cholesky, solve, inverse from the factor): an optimiser
+    evaluates this a few hundred times a refit on small matrices, where scipy.linalg's
+    checks and copies cost as much as the arithmetic."""
+    from scipy.linalg import lapack  # scipy: loaded only when learning
 
     a2, b2, s2 = math.exp(2 * theta[0]), math.exp(2 * theta[1]), math.exp(theta[2])
     n = len(y)
-    Kf = a2 * np.exp(d2 * (-0.5 / b2))
-    Ky = Kf + s2 * np.eye(n)
-    try:
-        c = cho_factor(Ky, lower=True, check_finite=False)
-    except np.linalg.LinAlgError:
+    Kf = np.exp(d2 * (-0.5 / b2))
+    Kf *= a2
+    Ky = Kf.copy()
+    Ky.flat[:: n + 1] += s2
+    L, info = lapack.dpotrf(Ky, lower=1, clean=1, overwrite_a=1)  # clean: upper zeros
+    if info:
         return 1e25, np.zeros(3)  # not positive definite: steer away
-    a = cho_solve(c, y, check_finite=False)
-    f = 0.5 * float(y @ a) + float(np.sum(np.log(np.diag(c[0])))) + 0.5 * n * _LOG_2PI
-    W = cho_solve(c, np.eye(n), check_finite=False) - np.outer(a, a)
+    a, _ = lapack.dpotrs(L, y, lower=1)
+    f = 0.5 * float(y @ a) + float(np.sum(np.log(L.diagonal()))) + 0.5 * n * _LOG_2PI
+    if not gradient:
+        return f, np.zeros(3)
+    # K_y^-1 in the lower triangle, the upper left as it was (zeros): mirrored whole.
+    inv, _ = lapack.dpotri(L, lower=1, overwrite_c=1)
+    W = inv + inv.T
+    W.flat[:: n + 1] *= 0.5
+    W -= np.outer(a, a)
     # dKy/dlog alpha = 2 Kf; dKy/dlog beta = Kf d2 / beta^2; dKy/dlog s2 = s2 I.
-    grad = 0.5 * np.array([np.sum(W * (2.0 * Kf)), np.sum(W * (Kf * d2)) / b2,
+    WK = W * Kf
+    grad = 0.5 * np.array([2.0 * float(WK.sum()), float(np.sum(WK * d2)) / b2,
                            s2 * float(np.trace(W))])
     return f, grad
 
@@ -85,7 +98,8 @@ def fit(X: np.ndarray, y: np.ndarray, start: tuple[float, float, float],
     starts = [x0]
     if restarts:
         draws = rng.uniform(lb, ub, (restarts, 3))
-        starts.append(min(draws, key=lambda t: neg_log_marginal_likelihood(t, d2, y)[0]))
+        starts.append(min(draws, key=lambda t: neg_log_marginal_likelihood(
+            t, d2, y, gradient=False)[0]))
     best_f, best = math.inf, x0
     for s in starts:
         r = minimize(neg_log_marginal_likelihood, s, args=(d2, y), jac=True,
