@@ -49,20 +49,18 @@ def _airborne(track) -> np.ndarray:
     return np.array([(x, y) for _t, x, y, alt in track if alt > 1.0])
 
 
-@pytest.mark.timeout(300)
-@pytest.mark.parametrize("method", ["gpht", "safe", "safe-probe"])
-def test_a_site_is_flown_without_entering_a_no_fly_zone(tmp_path, method):
-    # `safe-probe` turns at its sentinels (70 times in one flight here) and probes, and
-    # each new leg keeps to the same limits.
-    config = _site(tmp_path, method=method)
-    s = load(config)
-    out = tmp_path / "run"
+def _run(config: Path, out: Path) -> None:
     # Speedup 25, not gpht run's 50: a second the machine lets a planner or the stub
     # wait is then 250 m of flight, not 500 (at 50, beside a loaded machine, the stub
     # once fell 55 simulated seconds behind and a vehicle met the fence).
     r = subprocess.run([*GPHT, "run", "--config", config, "--out", out, "--rerun", "off",
                         "--speedup", "25"], capture_output=True, text=True, timeout=280)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def _kept_to_the_area(s, out: Path) -> None:
+    """Both vehicles' flown paths (the stub's truth log) stay over the area and off its
+    no-fly zones, no fence was breached, and the fence went up before take-off."""
     area = s.area
     outline = shapely.union_all([area.allowed, area.nofly.intersection(
         shapely.box(0, 0, *s.grid.hi))])  # the area itself, no-fly zones and all
@@ -77,6 +75,19 @@ def test_a_site_is_flown_without_entering_a_no_fly_zone(tmp_path, method):
         events = dict(sqlite3.connect(out / f"agent-{agent}.sqlite")
                       .execute("SELECT kind, text FROM events WHERE kind = 'fence'"))
         assert events["fence"].startswith(f"{len(fence_items(fence))} fence item(s)")
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("method", ["gpht", "safe", "safe-probe"])
+def test_a_site_is_flown_without_entering_a_no_fly_zone(tmp_path, method):
+    # `safe-probe` turns at its sentinels (70 times in one flight here) and probes, and
+    # each new leg keeps to the same limits.
+    config = _site(tmp_path, method=method)
+    s = load(config)
+    out = tmp_path / "run"
+    _run(config, out)
+    area = s.area
+    _kept_to_the_area(s, out)
     # The GIS outputs are on the site: the estimate is masked off it, the flights start
     # where the stub's vehicles did.
     frame = GeoFrame.from_scenario(s)
@@ -91,6 +102,30 @@ def test_a_site_is_flown_without_entering_a_no_fly_zone(tmp_path, method):
         x, y = read_track(out / "truth.jsonl", agent)[0][1:3]
         lat, lon, _ = frame.to_geodetic(x, y)
         assert paths[agent][0] == pytest.approx([float(lon), float(lat)], abs=1e-6)
+
+
+@pytest.mark.timeout(300)
+def test_a_small_mission_window_is_topped_up_along_a_routed_leg(tmp_path):
+    # A window of 6 items holds a routed leg's via-points and few planned points, so it
+    # is topped up at nearly every item. A top-up used to start again at the leg's first
+    # via-point, sending the vehicle back along its route, and one due again as soon as
+    # it was up went up again at every poll: the vehicles shuttled and the run never
+    # ended (about 20,000 uploads a vehicle in 200 s).
+    config = _site(tmp_path, method="safe")
+    config.write_text(config.read_text().replace(
+        "acceptance_m = 1.0", "acceptance_m = 1.0\nmission_window = 6"))
+    s = load(config)
+    assert s.vehicle.mission_window == 6
+    out = tmp_path / "run"
+    _run(config, out)
+    _kept_to_the_area(s, out)
+    for agent in (1, 2):
+        db = sqlite3.connect(out / f"agent-{agent}.sqlite")
+        own = db.execute("SELECT COUNT(*) FROM measurements WHERE origin = ?", (agent,))
+        assert own.fetchone() == (14,)
+        refills = db.execute("SELECT COUNT(*) FROM events WHERE kind = 'upload' AND text "
+                             "LIKE 'next window%'").fetchone()[0]
+        assert 0 < refills <= 10 * 14, refills
 
 
 @pytest.mark.timeout(120)

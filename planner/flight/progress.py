@@ -29,6 +29,8 @@ class Progress:
     ahead_since: float | None = field(default=None, init=False)
     # since when a refill waits for late events
     refill_since: float | None = field(default=None, init=False)
+    # after the last refill: (uploads so far, the first mission item seen then)
+    refilled_at: tuple[int, int | None] | None = field(default=None, init=False)
 
     def watch_progress(self) -> None:
         """Catch what the planner missed. When MISSION_CURRENT keeps showing that the
@@ -57,7 +59,10 @@ class Progress:
         # Only via-points ahead (a routed leg filled the window): the point they lead to
         # is in the next window, which is due now.
         vias_only = left == 0 and len(ahead) > 0
-        if (0 < left <= WINDOW_REFILL or vias_only) and left < len(self.state.plan):
+        due = (0 < left <= WINDOW_REFILL or vias_only) and left < len(self.state.plan)
+        if due and self.same_window(seq):
+            return
+        if due:
             # Points it passed unreported come first in the plan: measure them from the
             # reading history where it can, so the next window does not send it back;
             # and give their reached events, which may still be on the way, a moment.
@@ -77,6 +82,7 @@ class Progress:
                     return
             self.refill_since = None
             self.upload("next window")
+            self.refilled_at = (len(self.uploads), None)
             return
         if left:
             self.ahead_since = None
@@ -102,6 +108,20 @@ class Progress:
                 if t.mode == v.autopilot.mode_name("hold"):
                     self.retry(v.start_mission, done=lambda: t.mode_role == "mission",
                                unseen=True)
+
+    def same_window(self, seq: int) -> bool:
+        """Whether a refill now would upload the window the last refill did: no other
+        upload since, and the vehicle still flying to the item it was flying to then. A
+        window that cannot hold more than WINDOW_REFILL planned points (via-points fill
+        it) is due again as soon as it is up, and sent again at every poll it would send
+        the vehicle back to its first item each time."""
+        r = self.refilled_at
+        if r is None or r[0] != len(self.uploads):
+            return False
+        if r[1] is None:
+            self.refilled_at = (r[0], seq)
+            return True
+        return r[1] == seq
 
     def measure_passed(self, points: np.ndarray, since: float) -> None:
         """Measure the given planned points, still in the plan, that have a reading near

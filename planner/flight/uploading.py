@@ -96,10 +96,8 @@ class Uploading:
         # The route's via-points (method `safe`) come first; they are flown, not measured:
         # a reached via-point is not in the plan, so `on_reached` passes it by.
         window = self.scenario.vehicle.mission_window
-        points, measured = mission(self.state, limit=window or None)
-        lead = self.lead_in(points)
-        points = np.vstack([lead, points])
-        measured = np.concatenate([np.zeros(len(lead), dtype=bool), measured])
+        self.drop_flown_vias()
+        points, measured = self.lead_in(*mission(self.state, limit=window or None))
         if window:
             # A window of the plan, topped up as the vehicle flies it (`watch_progress`):
             # an upload costs a round trip per item, which on a slow or lossy link is
@@ -195,24 +193,54 @@ class Uploading:
                 mission = u
         return mission
 
-    def lead_in(self, points: np.ndarray) -> np.ndarray:
-        """In a survey area, the via-points (k, 2) that start a new mission from where
-        the vehicle is going rather than from where it last measured: by the time a
-        mission is accepted the vehicle has flown on along its old leg, and a straight
-        line from there to the new first point was never checked. So the mission first
-        goes to a point on that old, checked path, then round the no-fly zones to its
-        first point. Outside a survey area: none."""
+    def target(self) -> tuple[Upload | None, int | None]:
+        """The mission on board and the index in it of the item the vehicle is flying to
+        (MISSION_CURRENT), each None when not known."""
+        t = self.vehicle.telemetry if self.vehicle is not None else None
+        board = self.uploads[-1] if self.uploads else None
+        if board is None or t is None or t.mission_seq is None or self.vehicle is None:
+            return board, None
+        k = t.mission_seq - waypoint_seq(self.vehicle.autopilot, 0)
+        return board, k if 0 <= k < board.count else None
+
+    def drop_flown_vias(self) -> None:
+        """Leave out of the leg's route the via-points that the vehicle has flown on its
+        current mission: a window topped up halfway along a routed leg then starts where
+        the vehicle is going. Starting again at the route's first via-point would send
+        it back along the route, and the top-up after that again."""
+        board, k = self.target()
+        if k is None:
+            return
+        assert board is not None
+        flown, route = board.points[:k], self.state.route
+        j = 0
+        while j < len(route) and bool(np.all(flown == route[j], axis=1).any()):
+            j += 1
+        if j:
+            self.state.route = route[j:]
+
+    def lead_in(self, points: np.ndarray,
+                measured: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """In a survey area, the mission `points` (and its `measured` mask) made to start
+        from where the vehicle is going rather than from where it last measured: by the
+        time a mission is accepted the vehicle has flown on along its old leg, and a
+        straight line from there to the new first point was never checked. So the
+        mission first goes to a point on that old, checked path, then round the no-fly
+        zones to its first point. Outside a survey area: `points` as they are."""
         t = self.vehicle.telemetry if self.vehicle is not None else None
         if self.config.forbidden is None or t is None or t.position is None \
                 or not len(points) or not t.in_air:
-            return np.zeros((0, 2))
+            return points, measured
         here = np.array(self.frame.from_geodetic(t.position.lat, t.position.lon),
                         dtype=float).ravel()
         # Better still, the item it is flying to: it gets there along a checked leg, and
         # if it passes it before the upload lands it comes back along one.
-        board = self.uploads[-1] if self.uploads else None
-        k = None if t.mission_seq is None or self.vehicle is None else \
-            t.mission_seq - waypoint_seq(self.vehicle.autopilot, 0)
-        if board is not None and k is not None and 0 <= k < len(board.points):
+        board, k = self.target()
+        if k is not None:
+            assert board is not None
             here = np.asarray(board.points[k], dtype=float)
-        return np.vstack([here, nofly.leg_vias(self.state, here, points[0])])
+            if np.array_equal(points[0], here):
+                return points, measured  # it is flying to the first one already
+        lead = np.vstack([here, nofly.leg_vias(self.state, here, points[0])])
+        return (np.vstack([lead, points]),
+                np.concatenate([np.zeros(len(lead), dtype=bool), measured]))
