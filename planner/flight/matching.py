@@ -42,6 +42,18 @@ class Matching:
     # (seq, receive time) of the newest reached event
     last_reached: tuple[int, float] | None = field(default=None, init=False)
 
+    def current_seq(self) -> int | None:
+        """The mission item the vehicle is flying to: MISSION_CURRENT's, or one past the
+        newest reached item of the mission on board if that is later (an autopilot
+        reports an item reached before its MISSION_CURRENT moves on)."""
+        assert self.vehicle is not None
+        seq = self.vehicle.telemetry.mission_seq
+        if seq is None or not self.uploads:
+            return seq
+        if self.last_reached is not None and self.last_reached[1] >= self.uploads[-1].accepted:
+            seq = max(seq, self.last_reached[0] + 1)
+        return seq
+
     def waypoint_of(self, ev: Reached) -> np.ndarray | None:
         """The planned point of the mission item a reached event names, in the upload
         that was on the vehicle when the event arrived; None for home or no such item."""

@@ -51,9 +51,8 @@ class Progress:
             return
         first = waypoint_seq(v.autopilot, 0)
         complete = t.mission_state == 5  # MISSION_STATE_COMPLETE
-        seq = t.mission_seq
-        if self.last_reached is not None and self.last_reached[1] >= last.accepted:
-            seq = max(seq, self.last_reached[0] + 1)  # reached events are more current
+        seq = self.current_seq()
+        assert seq is not None
         ahead = [] if complete else last.points[max(0, seq - first):]
         left = int(self.in_plan(ahead).sum())
         # Only via-points ahead (a routed leg filled the window): the point they lead to

@@ -196,11 +196,12 @@ class Uploading:
     def target(self) -> tuple[Upload | None, int | None]:
         """The mission on board and the index in it of the item the vehicle is flying to
         (MISSION_CURRENT), each None when not known."""
-        t = self.vehicle.telemetry if self.vehicle is not None else None
         board = self.uploads[-1] if self.uploads else None
-        if board is None or t is None or t.mission_seq is None or self.vehicle is None:
+        seq = None if board is None or self.vehicle is None else self.current_seq()
+        if seq is None:
             return board, None
-        k = t.mission_seq - waypoint_seq(self.vehicle.autopilot, 0)
+        assert self.vehicle is not None
+        k = seq - waypoint_seq(self.vehicle.autopilot, 0)
         return board, k if 0 <= k < board.count else None
 
     def drop_flown_vias(self) -> None:

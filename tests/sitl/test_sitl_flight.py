@@ -50,6 +50,17 @@ TEAM = ONE.replace('name = "sitl-one"', 'name = "sitl-team"').replace(
     "n_trn = 8", "n_trn = 6")
 
 
+# The surveyed site (missions/site.toml: a field by SITL's default home, a building and
+# a road to keep out of), one vehicle, in windows of 6 items: with the road's via-points
+# a window holds few planned points and is topped up at nearly every item.
+_site = (REPO / "missions" / "site.toml").read_text()
+SITE = _site.replace('file = "site.geojson"',
+                     f'file = "{REPO / "missions" / "site.geojson"}"').replace(
+    "agents = 3", "agents = 1").replace("n_trn = 40", "n_trn = 8").replace(
+    'method = "gpht"', 'method = "safe"').replace(
+    "acceptance_m = 1.0", "acceptance_m = 1.0\nmission_window = 6")
+
+
 def logs(r: subprocess.CompletedProcess, out: Path) -> str:
     """What went wrong, for an assertion message: the runner's and the planner's output."""
     log = out / "agent-1.log"
@@ -115,6 +126,17 @@ def test_one_agent_senses_on_the_way(autopilot, tmp_path):
         assert upload.startswith("sentinel:")
     assert all(o in ("accepted", "verified") for (o,) in db.execute(
         "SELECT outcome FROM uploads") if not o.startswith("retry"))
+
+
+@pytest.mark.timeout(600)
+def test_a_survey_area_in_small_windows(autopilot, tmp_path):
+    """A top-up starts where the vehicle is going: one that began again at the route's
+    first via-point sent the stub's vehicles back and forth without end."""
+    _, db = fly("one", autopilot, tmp_path, SITE)
+    assert "fence" in kinds(db)
+    refills = [t for (t,) in db.execute("SELECT text FROM events WHERE kind = 'upload' "
+                                        "AND text LIKE 'next window%'")]
+    assert 0 < len(refills) <= 10 * 8, len(refills)
 
 
 @pytest.mark.timeout(600)
