@@ -164,6 +164,21 @@ def test_enable_fence_sets_the_parameters(stub, connect):
         v.enable_fence("loiter")
 
 
+@pytest.mark.timeout(60)
+def test_enabling_the_fence_leaves_copters_default_circle_off(stub, connect):
+    # A stock copter (FENCE_ENABLE 0, FENCE_TYPE 7) would, on FENCE_ENABLE = 1, also
+    # check its 150 m circle round home, which cut a site survey on ArduCopter SITL.
+    # Fences the user had on stay as they were.
+    if stub.personality != "ardupilot":
+        pytest.skip("PX4 has no FENCE_TYPE")
+    v = connect(stub, 3)
+    v.enable_fence()
+    assert (v.get_param("FENCE_ENABLE"), v.get_param("FENCE_TYPE")) == (1, 7 & ~2)
+    v.set_param("FENCE_TYPE", 7, integer=True)
+    v.enable_fence()  # on already: the circle is the user's
+    assert v.get_param("FENCE_TYPE") == 7
+
+
 def fly_to(v: Vehicle, point: tuple[float, float], fence: Fence, action: str) -> None:
     v.upload_fence(fence)
     v.enable_fence(action)

@@ -60,6 +60,9 @@ class Autopilot:
     fence_enable_param: str | None = None
     fence_type_param: str | None = None
     fence_type_bit: int = 0
+    # The bit of the circle round home (FENCE_RADIUS) in that bitmask: a stock copter
+    # has it set with its fences off, and switching them on must not bring it along.
+    fence_circle_bit: int = 0
     fence_action_param: str = ""
     fence_actions: dict[str, int] | None = None
     # ArduCopter keeps a waypoint's delay alone (param1, whole seconds) of its four params
@@ -124,6 +127,7 @@ ARDUPILOT = Autopilot(
     fence_enable_param="FENCE_ENABLE",
     fence_type_param="FENCE_TYPE",
     fence_type_bit=4,  # AC_FENCE_TYPE_POLYGON: the uploaded polygons and circles
+    fence_circle_bit=2,  # AC_FENCE_TYPE_CIRCLE: FENCE_RADIUS (150 m) about home
     fence_action_param="FENCE_ACTION",
     fence_actions={"report": 0, "rtl": 1, "land": 2},  # 1: "RTL or Land"
 )

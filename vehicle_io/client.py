@@ -547,9 +547,13 @@ class Vehicle:
         """Make the vehicle check its uploaded geofence and, on a breach, do `action`:
         "report" (tell and fly on), "rtl" or "land" (PX4 also "hold"). ArduPilot:
         FENCE_ACTION, then FENCE_TYPE with the polygon bit added to the fences already
-        configured (an altitude ceiling stays), then FENCE_ENABLE = 1. PX4: GF_ACTION
-        (its fence is checked whenever one is uploaded and the action is not None).
-        Each parameter is confirmed by its PARAM_VALUE echo (else `CommandError`)."""
+        configured (an altitude ceiling stays), then FENCE_ENABLE = 1. Fences that were
+        off lose FENCE_TYPE's circle round home first: Copter's default type has it, at
+        a radius of 150 m, which FENCE_ENABLE = 1 would switch on and which cuts any area
+        wider than that (ArduCopter SITL left a site survey for RTL: "Circle fence
+        breached"). PX4: GF_ACTION (its fence is checked whenever one is uploaded and
+        the action is not None). Each parameter is confirmed by its PARAM_VALUE echo
+        (else `CommandError`)."""
         ap = self.autopilot
         actions = ap.fence_actions or {}
         if action not in actions:
@@ -558,6 +562,8 @@ class Vehicle:
         self.set_param(ap.fence_action_param, actions[action], integer=True)
         if ap.fence_type_param:
             kinds = int(self.get_param(ap.fence_type_param))
+            if ap.fence_enable_param and not int(self.get_param(ap.fence_enable_param)):
+                kinds &= ~ap.fence_circle_bit
             self.set_param(ap.fence_type_param, kinds | ap.fence_type_bit, integer=True)
         if ap.fence_enable_param:
             self.set_param(ap.fence_enable_param, 1, integer=True)

@@ -29,5 +29,6 @@ def test_fence_round_trip_and_enable(autopilot, tmp_path):
         p = got["params"]
         assert p["FENCE_ENABLE"] == 1 and p["FENCE_ACTION"] == 1
         assert int(p["FENCE_TYPE"]) & 4  # the polygon fences, with what was configured
+        assert not int(p["FENCE_TYPE"]) & 2  # but not the stock circle round home
     else:
         assert got["params"] == {"GF_ACTION": 3}  # Return
