@@ -15,8 +15,9 @@ which autopilot does what):
   point, lat/lon in range; otherwise MAV_MISSION_ERROR with its warning texts.
 
 The breach check (`breach`) follows both autopilots: the vehicle must be inside every
-inclusion polygon and circle and outside every exclusion polygon and circle. Shapes
-are shapely geometries in the stub's local East-North-Up metres.
+inclusion polygon and circle and outside every exclusion polygon and circle, and on
+ArduPilot with FENCE_TYPE's circle bit within FENCE_RADIUS of home. Shapes are shapely
+geometries in the stub's local East-North-Up metres.
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ WARNING = mavlink.MAV_SEVERITY_WARNING
 class Breach:
     """A position outside the fence: which kind of shape, and how far outside (m)."""
 
-    shape: str  # "inclusion", "exclusion", "circle"
+    shape: str  # "inclusion", "exclusion", "circle", "home circle"
     distance_m: float
 
 
@@ -189,13 +190,28 @@ class Geofence:
         """Whether the uploaded shapes are checked (ArduPilot: FENCE_ENABLE and the
         polygon bit of FENCE_TYPE; PX4: any action but None)."""
         r = self.rules
-        if not (self._inclusions or self._exclusions or self._circles):
-            return False
         if r.enable_param and not self.params[r.enable_param]:
+            return False
+        if self._home_radius() is not None:
+            return True
+        if not (self._inclusions or self._exclusions or self._circles):
             return False
         if r.type_param and not self.params[r.type_param] & r.type_bit:
             return False
         return self.params[r.action_param] != 0 or r.enable_param is not None
+
+    def _home_radius(self) -> float | None:
+        """FENCE_RADIUS while the circle round home is on (enabled and its bit set)."""
+        r = self.rules
+        if not (r.radius_param and r.type_param and self.params[r.type_param] & r.circle_bit):
+            return None
+        if r.enable_param and not self.params[r.enable_param]:
+            return None
+        return float(self.params[r.radius_param])
+
+    def _shapes_on(self) -> bool:
+        r = self.rules
+        return not r.type_param or bool(self.params[r.type_param] & r.type_bit)
 
     @property
     def enabled(self) -> bool:
@@ -209,8 +225,15 @@ class Geofence:
 
     # ---- breach ---------------------------------------------------------------------
 
-    def breach(self, east: float, north: float) -> Breach | None:
-        """Where the point (ENU metres) breaks the fence, or None inside it."""
+    def breach(self, east: float, north: float,
+               home: tuple[float, float] = (0.0, 0.0)) -> Breach | None:
+        """Where the point (ENU metres) breaks the fence, or None inside it; `home` (ENU)
+        is the centre of ArduCopter's circle round home."""
+        radius = self._home_radius()
+        if radius is not None and math.hypot(east - home[0], north - home[1]) > radius:
+            return Breach("home circle", math.hypot(east - home[0], north - home[1]) - radius)
+        if not self._shapes_on():
+            return None
         p = shapely.Point(east, north)
         for poly in self._exclusions:
             if shapely.contains_xy(poly, east, north):

@@ -59,12 +59,14 @@ class FenceRules:
     FENCE_ENABLE = 1 and bit 4 of FENCE_TYPE; a new breach sends FENCE_STATUS and the
     NOTICE "Polygon fence breached" (AC_Fence::print_fence_message; the uploaded
     polygons and circles are all its "Polygon" fence), leaving it "Fence breach
-    cleared"; FENCE_ACTION picks the mode, with ArduCopter's fallbacks for the modes
-    the stub lacks (SmartRTL falls back to RTL, Brake to LAND), and more than 100 m
-    outside it lands. PX4 (navigator geofence, commander geofenceCheck.cpp and the
-    failsafe framework): checked while GF_ACTION is not 0; a breach sends the critical
-    texts "Geofence: approaching or outside geofence" and "Failsafe activated", and no
-    FENCE_STATUS; flight termination (GF_ACTION 4) is not simulated, so it is refused.
+    cleared"; with bit 2 it also keeps within FENCE_RADIUS of home ("Circle fence
+    breached"), a default that FENCE_ENABLE = 1 alone switches on; FENCE_ACTION
+    picks the mode, with ArduCopter's fallbacks for the modes the stub lacks (SmartRTL
+    falls back to RTL, Brake to LAND), and more than 100 m outside it lands.
+    PX4 (navigator geofence, commander geofenceCheck.cpp and the failsafe framework):
+    checked while GF_ACTION is not 0; a breach sends the critical texts "Geofence:
+    approaching or outside geofence" and "Failsafe activated", and no FENCE_STATUS;
+    flight termination (GF_ACTION 4) is not simulated, so it is refused.
     """
 
     params: dict[str, tuple[int, frozenset[int]]]  # name -> (default, accepted values)
@@ -79,6 +81,10 @@ class FenceRules:
     sends_status: bool = False  # FENCE_STATUS on a breach and in its stream
     validates_whole: bool = False  # ArduPilot judges the whole fence once it is in
     give_up_m: float | None = None  # this far outside, land whatever the action
+    # ArduCopter's circle round home: its FENCE_TYPE bit, radius parameter and text
+    circle_bit: int = 0
+    radius_param: str | None = None
+    circle_text: str = ""
     bytewise: bool = False  # integer PARAM_VALUEs carry the int32's bytes (PX4)
 
 
@@ -87,6 +93,7 @@ ARDUPILOT_FENCE = FenceRules(
         "FENCE_ENABLE": (0, frozenset({0, 1})),
         "FENCE_TYPE": (7, frozenset(range(16))),  # Copter's default: alt max, circle, polygon
         "FENCE_ACTION": (1, frozenset(range(6))),
+        "FENCE_RADIUS": (150, frozenset(range(30, 10_001))),  # m (AC_FENCE_CIRCLE_RADIUS)
     },
     action_param="FENCE_ACTION",
     # 1 RTL or Land, 2 Always Land, 3 SmartRTL or RTL or Land, 4 Brake or Land,
@@ -101,6 +108,9 @@ ARDUPILOT_FENCE = FenceRules(
     sends_status=True,
     validates_whole=True,
     give_up_m=100.0,  # AC_FENCE_GIVE_UP_DISTANCE
+    circle_bit=2,  # AC_FENCE_TYPE_CIRCLE
+    radius_param="FENCE_RADIUS",
+    circle_text="Circle fence breached",
 )
 
 PX4_FENCE = FenceRules(

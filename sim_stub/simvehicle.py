@@ -422,7 +422,7 @@ class SimVehicle:
         f, v = self.fence, self.v
         if not (f.active and v.armed and v.landed_state != ON_GROUND):
             return
-        breach = f.breach(v.pos[0], v.pos[1])
+        breach = f.breach(v.pos[0], v.pos[1], (float(v.home[0]), float(v.home[1])))
         if breach is None:
             if f.breached:
                 f.breached = False
@@ -437,7 +437,8 @@ class SimVehicle:
         f.breach_time_ms = self.time_boot_ms()
         if f.rules.sends_status:
             self.send_fence_status()
-        for t in f.rules.breached_texts:
+        for t in ((f.rules.circle_text,) if breach.shape == "home circle"
+                  else f.rules.breached_texts):
             self.text(t, f.rules.severity)
         mode = f.action()
         if mode is not None and f.rules.give_up_m is not None and (
