@@ -13,6 +13,7 @@ SETTLE_S, then until the streams have moved on past it, at most SETTLE_MAX_S.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -43,15 +44,21 @@ class Matching:
     last_reached: tuple[int, float] | None = field(default=None, init=False)
 
     def current_seq(self) -> int | None:
-        """The mission item the vehicle is flying to: MISSION_CURRENT's, or one past the
-        newest reached item of the mission on board if that is later (an autopilot
-        reports an item reached before its MISSION_CURRENT moves on)."""
+        """The item of the mission on board that the vehicle is flying to: MISSION_CURRENT's,
+        or one past the newest reached item if that is later (an autopilot reports an item
+        reached before its MISSION_CURRENT moves on). None when not known: neither was
+        received since that mission's first item was made current, so either may still
+        count the items of the mission before (taken as this one's, a top-up once sent a
+        vehicle from one end of its leg straight to an item far ahead, across a no-fly
+        zone)."""
         assert self.vehicle is not None
-        seq = self.vehicle.telemetry.mission_seq
-        if seq is None or not self.uploads:
-            return seq
-        if self.last_reached is not None and self.last_reached[1] >= self.uploads[-1].accepted:
-            seq = max(seq, self.last_reached[0] + 1)
+        t = self.vehicle.telemetry
+        if not self.uploads:
+            return t.mission_seq
+        since = self.uploads[-1].current_since
+        seq = t.mission_seq if (t.mission_current_received or -math.inf) >= since else None
+        if self.last_reached is not None and self.last_reached[1] >= since:
+            seq = max(-1 if seq is None else seq, self.last_reached[0] + 1)
         return seq
 
     def waypoint_of(self, ev: Reached) -> np.ndarray | None:

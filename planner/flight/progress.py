@@ -52,7 +52,8 @@ class Progress:
         first = waypoint_seq(v.autopilot, 0)
         complete = t.mission_state == 5  # MISSION_STATE_COMPLETE
         seq = self.current_seq()
-        assert seq is not None
+        if seq is None:
+            return
         ahead = [] if complete else last.points[max(0, seq - first):]
         left = int(self.in_plan(ahead).sum())
         # Only via-points ahead (a routed leg filled the window): the point they lead to

@@ -56,6 +56,9 @@ class Upload:
     accepted: float
     points: np.ndarray  # its waypoints in domain units
     items: list[MissionItem]  # as uploaded (home first on ArduPilot)
+    # when its first item to fly was made current (acknowledged): MISSION_CURRENT and
+    # reached events received before then may still count items of the mission before
+    current_since: float = 0.0
 
     @property
     def count(self) -> int:
@@ -141,7 +144,7 @@ class Uploading:
         self.on_board = list(items)
         accepted = self.clock()
         latency = None if since is None else (accepted - since) * 1e3
-        self.uploads.append(Upload(accepted, points.copy(), list(items)))
+        self.uploads.append(Upload(accepted, points.copy(), list(items), accepted))
         record(outcome, latency)
         if latency is not None:
             self.latencies_ms.append(latency)
@@ -161,6 +164,7 @@ class Uploading:
                                       "while it went up; not sent")  # fmt: skip
         else:
             self.set_current(first)
+            self.uploads[-1].current_since = self.clock()
         self.event("upload", f"{reason}: {len(points) - first} waypoints for "
                              f"{len(self.state.plan)} planned points from measurement "
                              f"{self.state.step}, {outcome} ({how})"
