@@ -115,6 +115,9 @@ def test_stub_breach_geometry():
     assert not f.active
     assert f.set_param("FENCE_ENABLE", 1) and f.active
     assert not f.set_param("FENCE_ACTION", 9) and f.action() == pm.RTL  # 9 refused
+    # The shapes first, without Copter's default circle round home (FENCE_TYPE 7 & ~2,
+    # as `Vehicle.enable_fence` leaves it); the circle below.
+    assert f.set_param("FENCE_TYPE", 5)
 
     def enu(lat, lon):
         x, y = geo.from_geodetic(lat, lon)
@@ -128,7 +131,16 @@ def test_stub_breach_geometry():
     assert b is not None and b.shape == "circle" and b.distance_m == pytest.approx(12.5, abs=0.05)
     b = f.breach(*enu(-35.3700, 149.1655))  # south of the area
     assert b is not None and b.shape == "inclusion" and b.distance_m > 500
+    home = enu(-35.3630, 149.1650)
+    assert f.set_param("FENCE_TYPE", 7)  # the circle round home too: FENCE_RADIUS 150 m
+    b = f.breach(*enu(-35.3700, 149.1655), home)
+    assert b is not None and b.shape == "home circle" and b.distance_m > 500
     f.set_param("FENCE_TYPE", 3)  # no polygon bit: the uploaded shapes are not checked
+    assert f.active  # the circle is
+    assert f.breach(*enu(-35.36325, 149.16525), home) is None  # in the no-fly triangle
+    assert f.set_param("FENCE_RADIUS", 30)  # the triangle is 36 m from home
+    assert f.breach(*enu(-35.36325, 149.16525), home).shape == "home circle"
+    f.set_param("FENCE_TYPE", 1)  # the ceiling alone
     assert not f.active
     px4 = Geofence(pm.PX4, geo)
     px4.store(stub_items(FENCE_ABC))
