@@ -19,7 +19,10 @@ import pytest
 from planner.flight.simulate import simulate
 from planner.scenario import load
 
-pytestmark = [pytest.mark.flight, pytest.mark.long]
+# Serial, beside the parallel tiers at the normal priority, as the site flights: a
+# sentinel turns the vehicle one decision and upload later on a loaded planner, and
+# among the workers at nice 19 one flight took 8 points inside where these take 4-6.
+pytestmark = [pytest.mark.flight, pytest.mark.serial]
 
 # The paper's field, homes clear of its hot regions (a vehicle climbing inside one
 # would take a dose no method can avoid), sharing on.

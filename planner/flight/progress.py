@@ -113,7 +113,7 @@ class Progress:
         """Whether a refill now would upload the window the last refill did: no other
         upload since, and the vehicle still flying to the item it was flying to then. A
         window that cannot hold more than WINDOW_REFILL planned points (via-points fill
-        it) is due again as soon as it is up, and sent again at every poll it would send
+        it) is due again as soon as it is up; sent again at every poll, it would send
         the vehicle back to its first item each time."""
         r = self.refilled_at
         if r is None or r[0] != len(self.uploads):

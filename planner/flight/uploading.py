@@ -199,7 +199,7 @@ class Uploading:
 
     def target(self) -> tuple[Upload | None, int | None]:
         """The mission on board and the index in it of the item the vehicle is flying to
-        (MISSION_CURRENT), each None when not known."""
+        (`current_seq`), each None when not known."""
         board = self.uploads[-1] if self.uploads else None
         seq = None if board is None or self.vehicle is None else self.current_seq()
         if seq is None:
