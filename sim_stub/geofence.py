@@ -187,8 +187,9 @@ class Geofence:
 
     @property
     def active(self) -> bool:
-        """Whether the uploaded shapes are checked (ArduPilot: FENCE_ENABLE and the
-        polygon bit of FENCE_TYPE; PX4: any action but None)."""
+        """Whether the fence is checked: the uploaded shapes (ArduPilot: FENCE_ENABLE and
+        the polygon bit of FENCE_TYPE; PX4: any action but None), or ArduPilot's circle
+        round home (FENCE_ENABLE and the circle bit)."""
         r = self.rules
         if r.enable_param and not self.params[r.enable_param]:
             return False
@@ -196,7 +197,7 @@ class Geofence:
             return True
         if not (self._inclusions or self._exclusions or self._circles):
             return False
-        if r.type_param and not self.params[r.type_param] & r.type_bit:
+        if not self._shapes_on():
             return False
         return self.params[r.action_param] != 0 or r.enable_param is not None
 
@@ -210,6 +211,8 @@ class Geofence:
         return float(self.params[r.radius_param])
 
     def _shapes_on(self) -> bool:
+        """Whether the type bitmask (ArduPilot's FENCE_TYPE) lets the uploaded shapes be
+        checked."""
         r = self.rules
         return not r.type_param or bool(self.params[r.type_param] & r.type_bit)
 
@@ -230,8 +233,9 @@ class Geofence:
         """Where the point (ENU metres) breaks the fence, or None inside it; `home` (ENU)
         is the centre of ArduCopter's circle round home."""
         radius = self._home_radius()
-        if radius is not None and math.hypot(east - home[0], north - home[1]) > radius:
-            return Breach("home circle", math.hypot(east - home[0], north - home[1]) - radius)
+        away = math.hypot(east - home[0], north - home[1])
+        if radius is not None and away > radius:
+            return Breach("home circle", away - radius)
         if not self._shapes_on():
             return None
         p = shapely.Point(east, north)
