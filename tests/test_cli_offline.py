@@ -53,14 +53,16 @@ def test_compare_writes_summary_and_figures(small_config, tmp_path):
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_compare_is_reproducible(small_config, tmp_path):
+def test_compare_is_reproducible_and_figures_off_draws_none(small_config, tmp_path):
     outs = []
-    for k in range(2):
+    for k, figures in enumerate(("on", "off")):
         r = run("compare", "--config", small_config, "--seeds", 2, "--out", tmp_path / str(k),
-                "--jobs", 2)
+                "--jobs", 2, "--figures", figures)
         assert r.returncode == 0, r.stderr
         outs.append(json.loads((tmp_path / str(k) / "summary.json").read_text()))
     assert outs[0] == outs[1]
+    assert len(list((tmp_path / "0").glob("*.png"))) == 9
+    assert not list((tmp_path / "1").glob("*.png")) and "0 figures" in r.stdout
 
 
 BASE = '[scenario]\nagents = 2\nn_trn = 5\n[domain]\ngrid = 20\n'

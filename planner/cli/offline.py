@@ -26,7 +26,7 @@ from planner.core import metrics
 from planner.core.record import RunRecord
 from planner.errors import GphtError, InputError
 from planner.flight.simulate import simulate
-from planner.recording.flags import add_rerun_flags, finish_recording, sim_target
+from planner.recording.flags import add_figures_flag, add_rerun_flags, finish_recording, sim_target
 from planner.scenario import METHODS, Scenario, field_of, load, validate
 from planner.scenario.families import FAMILIES, generate
 
@@ -40,6 +40,7 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int, help="override the scenario's seed")
     p.add_argument("--out", type=Path,
                    help="also write summary.json, the figures and the GIS files here")
+    add_figures_flag(p)
     add_rerun_flags(p)
     p.set_defaults(func=cmd_sim)
 
@@ -65,6 +66,7 @@ def add_parser(sub) -> None:
     p.add_argument("--noise-of-range", type=float, metavar="FRAC",
                    help="with --family: each field's sensor noise sd is FRAC of the field's "
                         "range on the test grid (instead of vehicle.sensor_noise)")
+    add_figures_flag(p)
     p.set_defaults(func=cmd_compare)
 
 
@@ -103,10 +105,15 @@ def cmd_sim(args) -> int:
         Console().print(f"recorded {finish_recording(target, args.rerun)}")
     if args.out:
         # matplotlib, rasterio and shapely: loaded only when figures and GIS files are made
-        from planner.recording import figures, gis
+        from planner.recording import gis
         from vehicle_io.geodesy import GeoFrame
 
-        pngs = figures.run_figures(rec, args.out)
+        args.out.mkdir(parents=True, exist_ok=True)
+        pngs = []
+        if args.figures == "on":
+            from planner.recording import figures
+
+            pngs = figures.run_figures(rec, args.out)
         (args.out / "summary.json").write_text(json.dumps(rec.team(), indent=2))
         # The scored nodes are the survey area's (every node without one).
         files = gis.write_gis(args.out, rec, GeoFrame.from_scenario(s), mask=rec.scored)
@@ -177,10 +184,12 @@ def _compare_one(args, config, s, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     first = by_method["gpht"][0] if "gpht" in by_method else results[0]
-    from planner.recording import figures  # matplotlib: loaded only when figures are drawn
+    paths = []
+    if args.figures == "on":
+        from planner.recording import figures  # matplotlib: loaded only when figures are drawn
 
-    paths = (figures.run_figures(first, out) + figures.comparison_figures(by_method, out)
-             + figures.paths_figure(by_method, out))
+        paths = (figures.run_figures(first, out) + figures.comparison_figures(by_method, out)
+                 + figures.paths_figure(by_method, out))
 
     console = Console()
     if not console.is_terminal:

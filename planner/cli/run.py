@@ -33,6 +33,7 @@ from planner.flight import sitl
 from planner.flight.processes import ProcessGroup, gpht_command, wait_for_line
 from planner.flight.restore import rebuild
 from planner.flight.store import Store
+from planner.recording.flags import add_figures_flag
 from planner.recording.rerun_log import WorldLogger, log_scores
 from planner.scenario import Scenario, field_of, homes, initial_plans, load
 from vehicle_io.geodesy import GeoFrame
@@ -67,6 +68,7 @@ def add_parser(sub) -> None:
                         "run.rrd); default on")
     p.add_argument("--rerun-connect", metavar="URL",
                    help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+    add_figures_flag(p)
     p.add_argument("--sitl", metavar="ARDUCOPTER", type=Path,
                    help="fly ArduCopter SITL instances (this binary) instead of the stub")
     p.add_argument("--sitl-defaults", metavar="PARM", type=Path,
@@ -210,16 +212,20 @@ def cmd_run(args) -> int:
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     # matplotlib, rasterio and shapely: loaded once the flights are over, not before the
     # vehicles start (about 1 s of imports)
-    from planner.recording import figures, gis
+    from planner.recording import gis
 
-    figures.run_figures(rec, out)
+    if args.figures == "on":
+        from planner.recording import figures
+
+        figures.run_figures(rec, out)
     # The scored nodes are the survey area's (every node without one).
     gis_files = gis.write_gis(out, rec, GeoFrame.from_scenario(s), mask=rec.scored)
     if args.rerun == "on":
         log_scores(out / SCORES_FILE, run_id, rec, out)
     console.print(agent_table(rec, f"run {run_id}: {s.scenario.name}"))
     console.print(run_table(per_agent, team))
-    console.print(f"wall time {wall:.1f} s; wrote {out / 'summary.json'}, figures, "
+    drawn = "figures, " if args.figures == "on" else ""
+    console.print(f"wall time {wall:.1f} s; wrote {out / 'summary.json'}, {drawn}"
                   f"{', '.join(p.name for p in gis_files)}, agent-I.sqlite and "
                   f"agent-I.plan in {out}")
     for f in failures:

@@ -1,7 +1,8 @@
-"""The `--rerun` and `--rerun-connect` flags that `gpht sim`, `gpht plan` and `gpht run`
-share, and the recorder each builds from them. Light to import: the CLI adds these flags
-before it knows whether anything will be recorded (`planner.recording.rerun_log` loads
-only when something is)."""
+"""The recording flags the subcommands share: `--rerun` and `--rerun-connect` (`gpht sim`,
+`gpht plan`, `gpht run`) and the recorder each builds from them, and `--figures` (`gpht
+sim`, `gpht compare`, `gpht run`). Light to import: the CLI adds these flags before it
+knows whether anything will be recorded or drawn (`planner.recording.rerun_log` and
+matplotlib load only when something is)."""
 
 from __future__ import annotations
 
@@ -24,6 +25,13 @@ def add_rerun_flags(p) -> None:
                         "records nothing")
     p.add_argument("--rerun-connect", metavar="URL",
                    help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+
+
+def add_figures_flag(p) -> None:
+    """`--figures on|off` on an argparse parser: whether the PNG figures are drawn."""
+    p.add_argument("--figures", choices=("on", "off"), default="on",
+                   help="draw the PNG figures (default on); off writes everything else, "
+                        "about a second of matplotlib less per run (CI, scripted runs)")
 
 
 def logger_from_args(args, run_id: str, config: AgentConfig, *, agents: list[int] | None = None,
