@@ -22,17 +22,19 @@ run: $(STAMP)
 # The tiers but SITL in four workers on two cores, at nice 19: most of these tests wait
 # on their vehicles (with three workers the CPUs idled 45% of the time, with four 25%).
 # Six took 219-262 s in six runs here where four took 244 and 247 s, but in two of the
-# six a timed stub test failed under their load: four it is. The longest
-# (`long`) are handed out first (tests/conftest.py), so that none starts last. Beside
-# them, at the normal priority, the site flights (`serial`), whose upload race widens
-# with a loaded planner's latency; their output follows the workers'. Then alone the
-# SITL tests: PX4's simulator runs against the clock and starves beside other work.
+# six a timed stub test failed under their load: four it is. The longest (`long`) are
+# handed out first (tests/conftest.py), so that none starts last. Beside them, two at a
+# time at the normal priority, the `foreground` lane: flights whose figures move with a
+# loaded planner's latency, and the two longest flights, which wait on lossy links
+# (in the workers they alone kept one busy for half the run). Its output follows the
+# workers'. Then alone the SITL tests: PX4's simulator runs against the clock and
+# starves beside other work.
 test: lint viewer-deps
 	log=$$(mktemp); \
-	$(BIN)/pytest -q -m "serial and not sitl" >$$log 2>&1 & serial=$$!; \
-	nice -n 19 $(BIN)/pytest -q -n 4 --dist loadgroup -m "not sitl and not serial"; \
-	parallel=$$?; wait $$serial; status=$$?; \
-	echo "beside them, the site flights:"; cat $$log; rm -f $$log; \
+	$(BIN)/pytest -q -n 2 -m "foreground and not sitl" >$$log 2>&1 & fg=$$!; \
+	nice -n 19 $(BIN)/pytest -q -n 4 --dist loadgroup -m "not sitl and not foreground"; \
+	parallel=$$?; wait $$fg; status=$$?; \
+	echo "beside them, the foreground lane:"; cat $$log; rm -f $$log; \
 	[ $$parallel = 0 ] && [ $$status = 0 ]
 	$(BIN)/pytest -q -m sitl
 

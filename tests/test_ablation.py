@@ -97,7 +97,8 @@ def test_safe_seek_moves_points_where_the_gp_knows_least_near_the_nearest_safe_c
 def test_compare_runs_the_ablations(small_config, tmp_path):
     r = subprocess.run([*GPHT, "compare", "--config", str(small_config), "--seeds", "1",
                         "--jobs", "1", "--methods", "gp,gp+tour,gpht+tour,safe-mean,"
-                        "safe-noroute,safe-seek", "--out", str(tmp_path / "cmp")],
+                        "safe-noroute,safe-seek", "--out", str(tmp_path / "cmp"),
+                        "--figures", "off"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "gp+tour vs gp" in r.stdout and "safe-noroute vs gp+tour" in r.stdout

@@ -421,7 +421,8 @@ def test_bad_input_is_one_line_and_status_2(tmp_path, case):
 def test_gpht_sim_runs_the_site(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     r = subprocess.run([sys.executable, "-m", "planner.cli", "sim", "--config", str(SITE),
-                        "--out", str(tmp_path / "site")], capture_output=True, text=True,
+                        "--out", str(tmp_path / "site"), "--figures", "off"],
+                       capture_output=True, text=True,
                        timeout=300, cwd=REPO, env=env)
     assert r.returncode == 0, r.stderr
     assert "site: gpht, seed 0" in r.stdout

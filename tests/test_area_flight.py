@@ -23,12 +23,12 @@ from sim_stub.truth_log import read_events, read_track
 from vehicle_io.fence import fence_items
 from vehicle_io.geodesy import GeoFrame
 
-# Serial: the in-flight race these flights check widens with a loaded planner's upload
-# latency, so they are not among the parallel tiers' workers; `make test` runs them
-# beside those, at the normal priority while the workers run at nice 19. Among the
+# Foreground: the in-flight race these flights check widens with a loaded planner's
+# upload latency, so they are not among the parallel tiers' workers; `make test` runs
+# them beside those, at the normal priority while the workers run at nice 19. Among the
 # workers, their two planners at speedup 50 starved the timing-bound stub and MAVSDK
 # tests.
-pytestmark = [pytest.mark.flight, pytest.mark.serial]
+pytestmark = [pytest.mark.flight, pytest.mark.foreground]
 
 REPO = Path(__file__).resolve().parents[1]
 GPHT = [sys.executable, "-m", "planner.cli"]
@@ -54,7 +54,8 @@ def _run(config: Path, out: Path) -> None:
     # wait is then 250 m of flight, not 500 (at 50, beside a loaded machine, the stub
     # once fell 55 simulated seconds behind and a vehicle met the fence).
     r = subprocess.run([*GPHT, "run", "--config", config, "--out", out, "--rerun", "off",
-                        "--speedup", "25"], capture_output=True, text=True, timeout=280)
+                        "--figures", "off", "--speedup", "25"], capture_output=True, text=True,
+                       timeout=280)
     assert r.returncode == 0, r.stdout + r.stderr
 
 

@@ -268,7 +268,10 @@ def test_a_dead_peer_is_like_one_out_of_range(tmp_path):
     assert_complete_once(out, 1)
 
 
+# It waits on its lossy links most of its minute: in the foreground lane, beside the
+# workers, not keeping one of them.
 @pytest.mark.long
+@pytest.mark.foreground
 @pytest.mark.timeout(420)
 def test_lossy_links_complete_and_count_every_measurement_once(tmp_path):
     """20% loss each way and 50 ms latency on every vehicle link (the stub's --loss and
@@ -280,7 +283,7 @@ def test_lossy_links_complete_and_count_every_measurement_once(tmp_path):
     cfg = config(tmp_path, agents=2, n_trn=12)
     out = tmp_path / "run"
     r = subprocess.run([*GPHT, "run", "--config", str(cfg), "--out", str(out), "--speedup", "10",
-                        "--loss", "0.2", "--latency", "50", "--rerun", "off"],
+                        "--loss", "0.2", "--latency", "50", "--rerun", "off", "--figures", "off"],
                        capture_output=True, text=True, timeout=400)
     assert r.returncode == 0, r.stdout + r.stderr
     summary = json.loads((out / "summary.json").read_text())

@@ -205,7 +205,8 @@ def test_a_flight_stores_its_refits(tmp_path):
                  "[sharing]\nmode = 'none'\n[gp]\nlearn = 'ml2'\nrefit_every = 3\n")
     out = tmp_path / "run"
     r = subprocess.run([*GPHT, "run", "--config", str(p), "--speedup", "100", "--out",
-                        str(out), "--rerun", "off"], capture_output=True, text=True, timeout=100)
+                        str(out), "--rerun", "off", "--figures", "off"], capture_output=True,
+                       text=True, timeout=100)
     assert r.returncode == 0, r.stdout + r.stderr
     db = sqlite3.connect(out / "agent-1.sqlite")
     rows = db.execute("SELECT after_measurements, n, alpha, beta FROM hypers").fetchall()

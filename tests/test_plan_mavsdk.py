@@ -232,7 +232,7 @@ def run_ours(s: Scenario, out: Path, personality: str) -> dict:
     Rerun recording: the flights are compared, and recording is 35-40% of a run's CPU."""
     argv = [sys.executable, "-m", "planner.cli", "run", "--config", str(s.path),
             "--speedup", str(SPEEDUP), "--out", str(out), "--personality", personality,
-            "--timeout", "60", "--rerun", "off"]  # fmt: skip
+            "--timeout", "60", "--rerun", "off", "--figures", "off"]  # fmt: skip
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     p = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                          text=True, env=env)  # fmt: skip

@@ -24,11 +24,12 @@ from sim_stub.testing import ctrl_c_able
 # load: at speedup 5 beside the parallel tiers' workers it re-flew 1.1 points on average
 # in 11 runs (3, a miss, once), against 0.3 in 3 runs alone. At 2.5 a late decision costs
 # half the flight, and among the workers (at their nice 19) it re-flew 0, 0, 0 and 1
-# points in 4 runs, each flight about 1.06x the clean one: so it runs there, handed out
-# first (`long`), rather than alone after them. Those runs flew 30 points in the default
-# window of 20; 15 points in a window of 10 are topped up in flight as often (once), and
-# fly in half the time.
-pytestmark = [pytest.mark.flight, pytest.mark.long]
+# points in 4 runs, each flight about 1.06x the clean one. Those runs flew 30 points in
+# the default window of 20; 15 points in a window of 10 are topped up in flight as often
+# (once), and fly in half the time. It still waits 100 s on its two vehicles, so it runs
+# in the foreground lane beside the workers, handed out first (`long`), where it keeps
+# none of them busy for half the suite.
+pytestmark = [pytest.mark.flight, pytest.mark.long, pytest.mark.foreground]
 SPEEDUP = 2.5
 
 REPO = Path(__file__).resolve().parents[1]
@@ -55,6 +56,7 @@ def start(cfg: Path, out: Path, *faults: object) -> subprocess.Popen:
     """`gpht run` of `cfg` into `out`, through the stub's link faults."""
     return subprocess.Popen([sys.executable, "-m", "planner.cli", "run", "--config", str(cfg),
                              "--speedup", str(SPEEDUP), "--out", str(out), "--rerun", "off",
+                             "--figures", "off",
                              *map(str, faults)], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, cwd=REPO,
                             preexec_fn=ctrl_c_able)

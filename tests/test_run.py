@@ -64,8 +64,10 @@ def test_run_agrees_with_the_offline_sim(parity_config, tmp_path, personality, m
     # missed the 10% in 2 of 5 runs; at 25 it stayed within 3.5% in 3 of 3, and in 6 of 6
     # beside two busy loops, but missed once (+14%) among `make test`'s workers. `safe`,
     # whose step is the dearest, flies at 15.
+    # The figures of one case are checked; the others check that --figures off draws none.
+    figures = "on" if (personality, method) == ("ardupilot", "gpht") else "off"
     r = gpht("run", "--config", parity_config, "--speedup", speedup, "--out", out,
-             "--personality", personality)
+             "--personality", personality, "--figures", figures)
     assert r.returncode == 0, r.stdout + r.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary) == {"team", "agents"} and len(summary["agents"]) == 2
@@ -95,7 +97,7 @@ def test_run_agrees_with_the_offline_sim(parity_config, tmp_path, personality, m
         assert own[0] == 25
         outcomes = {o for (o,) in db.execute("SELECT outcome FROM uploads")}
         assert outcomes == {"accepted"}
-    assert len(list(out.glob("fig*.png"))) == 5
+    assert len(list(out.glob("*.png"))) == (5 if figures == "on" else 0)
     assert "team" in r.stdout and "latency_p50_ms" in r.stdout
     # The GIS files (tests/test_gis.py checks their contents): the paths are the stub's
     # tracks, far denser than the 25 measurement points.
@@ -248,7 +250,7 @@ def test_run_signed_with_authenticated_peers(tmp_path):
     peer_key.write_text(bytes(range(100, 132)).hex())
     out = tmp_path / "run"
     r = gpht("run", "--config", cfg, "--speedup", 100, "--out", out, "--rerun", "off",
-             "--signing-key", key, "--peer-key", peer_key)
+             "--figures", "off", "--signing-key", key, "--peer-key", peer_key)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "signed" in (out / "stub.log").read_text()
     assert key.read_text().strip() not in r.stdout + (out / "stub.log").read_text()

@@ -19,10 +19,11 @@ import pytest
 from planner.flight.simulate import simulate
 from planner.scenario import load
 
-# Serial, beside the parallel tiers at the normal priority, as the site flights: a
-# sentinel turns the vehicle one decision and upload later on a loaded planner, and
-# among the workers at nice 19 one flight took 8 points inside where these take 4-6.
-pytestmark = [pytest.mark.flight, pytest.mark.serial]
+# In the foreground lane, beside the parallel tiers at the normal priority, as the site
+# flights: a sentinel turns the vehicle one decision and upload later on a loaded
+# planner, and among the workers at nice 19 one flight took 8 points inside where these
+# take 4-6.
+pytestmark = [pytest.mark.flight, pytest.mark.foreground]
 
 # The paper's field, homes clear of its hot regions (a vehicle climbing inside one
 # would take a dose no method can avoid), sharing on.
@@ -50,7 +51,7 @@ def test_safe_probe_flies_and_its_sentinels_turn_the_vehicles(tmp_path):
     cfg.write_text(SCENARIO)
     out = tmp_path / "run"
     r = subprocess.run([sys.executable, "-m", "planner.cli", "run", "--config", str(cfg),
-                        "--speedup", "5", "--out", str(out)],
+                        "--speedup", "5", "--out", str(out), "--figures", "off"],
                        capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stdout + r.stderr
     team = json.loads((out / "summary.json").read_text())["team"]

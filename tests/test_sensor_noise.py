@@ -77,7 +77,8 @@ def test_stub_readings_have_the_set_noise(tmp_path):
                  "[sharing]\nmode = 'none'\n[vehicle]\nsensor_noise = 0.25\n")
     out = tmp_path / "run"
     r = subprocess.run([*GPHT, "run", "--config", str(p), "--speedup", "100", "--out",
-                        str(out), "--rerun", "off"], capture_output=True, text=True, timeout=100)
+                        str(out), "--rerun", "off", "--figures", "off"], capture_output=True,
+                       text=True, timeout=100)
     assert r.returncode == 0, r.stdout + r.stderr
     g = field_of(load(p))
     rows = sqlite3.connect(out / "agent-1.sqlite").execute(

@@ -12,7 +12,10 @@ from test_stub_clients import ask, expect, gcs, mavutil
 
 from sim_stub.testing import StubProcess
 
-pytestmark = pytest.mark.stub
+# Timed waits on a stub at speed-ups of 20 and more: in the foreground lane, beside the
+# parallel tiers at the normal priority, where a loaded machine neither starves them
+# nor keeps a worker waiting at the suite's end.
+pytestmark = [pytest.mark.stub, pytest.mark.foreground]
 
 M = mavutil.mavlink
 GPI = M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT

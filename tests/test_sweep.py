@@ -109,8 +109,12 @@ def cluster(tmp_path: Path):
             _stop(p)
 
 
-def _gpht(*args, timeout=240) -> subprocess.CompletedProcess:
-    return subprocess.run([*GPHT, *map(str, args)], capture_output=True, text=True,
+# The sweeps' results are compared, not their figures: none are drawn.
+COMPARE = [*GPHT, "compare", "--figures", "off"]
+
+
+def _compare(*args, timeout=240) -> subprocess.CompletedProcess:
+    return subprocess.run([*COMPARE, *map(str, args)], capture_output=True, text=True,
                           timeout=timeout)
 
 
@@ -122,12 +126,12 @@ def test_dask_sweep_equals_local_pool_and_survives_a_killed_worker(cluster, mid_
                                                                     tmp_path):
     address, workers, logs = cluster
     local = tmp_path / "local"
-    r = _gpht("compare", "--config", mid_config, "--seeds", 5, "--out", local, "--jobs", 2)
+    r = _compare("--config", mid_config, "--seeds", 5, "--out", local, "--jobs", 2)
     assert r.returncode == 0, r.stderr
 
     out = tmp_path / "dask"
     jobs = out / "jobs"
-    sweep = subprocess.Popen([*GPHT, "compare", "--config", str(mid_config), "--seeds", "5",
+    sweep = subprocess.Popen([*COMPARE, "--config", str(mid_config), "--seeds", "5",
                               "--out", str(out), "--scheduler", address],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -169,12 +173,12 @@ def test_unreachable_scheduler_is_one_line_and_a_failure(mid_config, tmp_path):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     address = f"tcp://127.0.0.1:{port}"
-    r = _gpht("compare", "--config", mid_config, "--seeds", 1, "--out", tmp_path / "o",
+    r = _compare("--config", mid_config, "--seeds", 1, "--out", tmp_path / "o",
               "--scheduler", address, "--scheduler-timeout", 1, timeout=120)
     assert r.returncode != 0
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and address in lines[0] and "Traceback" not in r.stderr
-    r = _gpht("compare", "--config", mid_config, "--seeds", 1, "--out", tmp_path / "o",
+    r = _compare("--config", mid_config, "--seeds", 1, "--out", tmp_path / "o",
               "--scheduler", "tcp://no-port-here", timeout=120)
     assert r.returncode != 0 and len(r.stderr.strip().splitlines()) == 1
     assert "tcp://no-port-here" in r.stderr
@@ -184,12 +188,12 @@ def test_interrupted_sweep_resumes_where_it_stopped(mid_config, tmp_path):
     # 16 jobs, interrupted after 2: on a loaded machine, the 4 left of 6 were seen to
     # finish before the interrupt landed.
     full = tmp_path / "full"
-    r = _gpht("compare", "--config", mid_config, "--seeds", 8, "--out", full, "--jobs", 1)
+    r = _compare("--config", mid_config, "--seeds", 8, "--out", full, "--jobs", 1)
     assert r.returncode == 0, r.stderr
 
     out = tmp_path / "resumed"
     jobs = out / "jobs"
-    p = subprocess.Popen([*GPHT, "compare", "--config", str(mid_config), "--seeds", "8",
+    p = subprocess.Popen([*COMPARE, "--config", str(mid_config), "--seeds", "8",
                           "--out", str(out), "--jobs", "1"], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, preexec_fn=ctrl_c_able)
     try:
@@ -207,7 +211,7 @@ def test_interrupted_sweep_resumes_where_it_stopped(mid_config, tmp_path):
     # A damaged file is run again; the files already there are not.
     damaged = sorted(kept)[0]
     (jobs / damaged).write_bytes(b"not a pickle")
-    r = _gpht("compare", "--config", mid_config, "--seeds", 8, "--out", out, "--jobs", 2)
+    r = _compare("--config", mid_config, "--seeds", 8, "--out", out, "--jobs", 2)
     assert r.returncode == 0, r.stderr
     now = {f.name: f.stat().st_mtime_ns for f in jobs.glob("*.pkl")}
     assert len(now) == 16
@@ -218,7 +222,7 @@ def test_interrupted_sweep_resumes_where_it_stopped(mid_config, tmp_path):
     # Other inputs (an edited scenario of the same name) never reuse these files.
     edited = tmp_path / "edited.toml"
     edited.write_text(MID.replace("n_trn = 40", "n_trn = 39"))
-    r = _gpht("compare", "--config", edited, "--seeds", 1, "--out", out, "--jobs", 1)
+    r = _compare("--config", edited, "--seeds", 1, "--out", out, "--jobs", 1)
     assert r.returncode == 0, r.stderr
     assert all(f.stat().st_mtime_ns != now[f.name] for f in jobs.glob("*seed4.pkl"))
 
@@ -248,7 +252,7 @@ def test_a_job_file_from_other_code_is_run_again(mid_config, tmp_path):
     from planner.cli.sweep import code_fingerprint, job_key
 
     out = tmp_path / "o"
-    r = _gpht("compare", "--config", mid_config, "--seeds", 2, "--out", out, "--jobs", 1)
+    r = _compare("--config", mid_config, "--seeds", 2, "--out", out, "--jobs", 1)
     assert r.returncode == 0, r.stderr
     files = sorted((out / "jobs").glob("*.pkl"))
     assert len(files) == 4
@@ -260,7 +264,7 @@ def test_a_job_file_from_other_code_is_run_again(mid_config, tmp_path):
     stored["key"] = job_key(stored["job"])
     stale.write_bytes(pickle.dumps(stored))
     stamped = stale.stat().st_mtime_ns
-    r = _gpht("compare", "--config", mid_config, "--seeds", 2, "--out", out, "--jobs", 1)
+    r = _compare("--config", mid_config, "--seeds", 2, "--out", out, "--jobs", 1)
     assert r.returncode == 0, r.stderr
     after = {f.name: f.stat().st_mtime_ns for f in (out / "jobs").glob("*.pkl")}
     assert after[stale.name] != stamped
