@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -23,6 +24,7 @@ from vehicle_io.autopilot import ARDUPILOT, PX4
 from vehicle_io.client import Vehicle
 from vehicle_io.errors import (
     CommandError,
+    MissionError,
     MissionRejectedError,
     NoHeartbeatError,
     WrongSystemIdError,
@@ -276,3 +278,72 @@ def test_an_upload_a_killed_planner_left_open_gives_way_to_the_next(stub, geo, v
         assert refused.value.result == mavlink.MAV_MISSION_ERROR
     assert v.upload_mission(items) == len(items)
     assert v.holds_mission(items)
+
+
+class AckDropper:
+    """A UDP relay between a client and one stub vehicle that drops the vehicle's first
+    MISSION_ACK(ACCEPTED) and passes everything else."""
+
+    def __init__(self, vehicle_port: int) -> None:
+        self.vehicle = ("127.0.0.1", vehicle_port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.1)
+        self.url = f"udpout:127.0.0.1:{self.sock.getsockname()[1]}"
+        self.client: tuple[str, int] | None = None
+        self.dropped = 0
+        self.parser = mavlink.MAVLink(None)
+        self.running = True
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _accepted(self, data: bytes) -> bool:
+        msgs = self.parser.parse_buffer(data) or []
+        return any(m.get_type() == "MISSION_ACK" and m.type == mavlink.MAV_MISSION_ACCEPTED
+                   for m in msgs)
+
+    def _run(self) -> None:
+        while self.running:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (TimeoutError, OSError):
+                continue
+            if addr != self.vehicle:
+                self.client = addr
+                self.sock.sendto(data, self.vehicle)
+            elif self.client is not None:
+                if not self.dropped and self._accepted(data):
+                    self.dropped += 1
+                    continue
+                self.sock.sendto(data, self.client)
+
+    def close(self) -> None:
+        self.running = False
+        self.thread.join(2)
+        self.sock.close()
+
+
+@pytest.mark.timeout(60)
+def test_a_lost_accept_is_unconfirmed_not_a_refusal(stub, geo, vehicle_factory):
+    """The vehicle's MISSION_ACK(ACCEPTED) of an upload is lost, so the client re-sends the
+    last item after its timeout. PX4 acknowledges it again. ArduPilot, its transfer over,
+    answers MAV_MISSION_ERROR: the client says the upload is unconfirmed (`MissionError`,
+    not a `MissionRejectedError`), and a download finds the mission on board, which is how
+    the planner takes it ("verified"). Taken for a refusal, it had ended a flight on a
+    lossy link after five tries, each "rejected" for its lost ACK."""
+    relay = AckDropper(stub.port)
+    try:
+        v = vehicle_factory(relay.url, 1)
+        items = v.waypoint_mission(_points(geo, [(0.3, 0.2), (0.5, 0.4), (0.7, 0.3)]),
+                                   acceptance_m=1.0)
+        if stub.personality == "ardupilot":
+            with pytest.raises(MissionError) as unconfirmed:
+                v.upload_mission(items, timeout=0.5)
+            assert not isinstance(unconfirmed.value, MissionRejectedError)
+            assert "unconfirmed" in str(unconfirmed.value)
+        else:
+            assert v.upload_mission(items, timeout=0.5) == len(items)
+        assert relay.dropped == 1
+        assert v.holds_mission(items)
+    finally:
+        relay.close()

@@ -7,7 +7,10 @@ was requested. MISSION_COUNT is re-sent while no request comes; once items flow 
 vehicle's job to re-request (devguide), so we only wait, up to `retries` timeouts in a
 row without progress, except that the last item is re-sent when its ACK does not come.
 An error ACK raises `MissionRejectedError` naming the result
-(e.g. MAV_MISSION_OUT_OF_BOUNDS); the vehicle then keeps its old mission.
+(e.g. MAV_MISSION_OUT_OF_BOUNDS); the vehicle then keeps its old mission. One exception:
+MAV_MISSION_ERROR for a waypoint mission once every item was sent raises `MissionError`,
+as the outcome is unknown: ArduPilot answers so an item that reaches it after its
+transfer ended, our copy re-sent when its ACCEPTED was lost; a download tells.
 
 Partial upload (`span`): MISSION_WRITE_PARTIAL_LIST(start, end) instead of the count,
 then the same requests for items start..end only. ArduPilot handles it (an end up to the
@@ -162,6 +165,16 @@ class UploadTx(_MissionTx):
                 # already has, or a late copy) with this, and goes on with the upload:
                 # it asks for the item it wants again.
                 return
+            if (msg.type == mavlink.MAV_MISSION_ERROR and self.mission_type == MISSION
+                    and len(self.requested) == len(self.wanted)):
+                # ArduPilot, receiving an item when no transfer runs: our last item re-sent
+                # (or a late copy of one) after it had taken them all and its ACCEPTED was
+                # lost, or a genuine refusal of the last item. Only a download can tell.
+                # (A fence's ERROR here is its verdict on the whole fence: a refusal.)
+                raise MissionError(
+                    f"{self.what} upload: system {self.target_system} answered an item with "
+                    "MAV_MISSION_ERROR after all were sent (its ACK lost?): unconfirmed"
+                )
             if msg.type == mavlink.MAV_MISSION_ERROR and not self.requested:
                 # PX4 refuses a new count from the partner of a transfer it is still
                 # receiving ("Busy"): ours, left open by a planner killed mid-upload and
