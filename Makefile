@@ -23,15 +23,17 @@ run: $(STAMP)
 # on their vehicles (with three workers the CPUs idled 45% of the time, with four 25%).
 # Six took 219-262 s in six runs here where four took 244 and 247 s, but in two of the
 # six a timed stub test failed under their load: four it is. The longest (`long`) are
-# handed out first (tests/conftest.py), so that none starts last. Beside them, two at a
-# time at the normal priority, the `foreground` lane: flights whose figures move with a
-# loaded planner's latency, and the two longest flights, which wait on lossy links
-# (in the workers they alone kept one busy for half the run). Its output follows the
-# workers'. Then alone the SITL tests: PX4's simulator runs against the clock and
-# starves beside other work.
+# handed out first (tests/conftest.py), so that none starts last. Beside them, four at a
+# time at the normal priority, the `foreground` lane: the tests that wait against the
+# clock (fault and lossy-link flights, timed stub checks) or whose figures move with a
+# loaded planner's latency (site flights, MAVSDK parity). Among the workers, beside the
+# lane, such tests starved (a PX4 parity flight, a link outage noticed late), and the
+# timed stub checks ran last with the CPUs idle. Its output follows the workers'. Then
+# alone the SITL tests: PX4's simulator runs against the clock and starves beside
+# other work.
 test: lint viewer-deps
 	log=$$(mktemp); \
-	$(BIN)/pytest -q -n 2 -m "foreground and not sitl" >$$log 2>&1 & fg=$$!; \
+	$(BIN)/pytest -q -n 4 --dist loadgroup -m "foreground and not sitl" >$$log 2>&1 & fg=$$!; \
 	nice -n 19 $(BIN)/pytest -q -n 4 --dist loadgroup -m "not sitl and not foreground"; \
 	parallel=$$?; wait $$fg; status=$$?; \
 	echo "beside them, the foreground lane:"; cat $$log; rm -f $$log; \

@@ -23,7 +23,11 @@ from planner.flight.simulate import simulate
 from planner.scenario import load
 from sim_stub.testing import StubProcess, free_udp_base
 
-pytestmark = pytest.mark.flight
+# Foreground: each flight waits out a fault (a silent link, a reboot, a dead peer, lossy
+# links) against the clock. Among the workers at nice 19, beside the foreground lane, a
+# starved test noticed the 2nd measurement late, and the outage then fell inside an
+# upload's retries instead of between the planner's link checks.
+pytestmark = [pytest.mark.flight, pytest.mark.foreground]
 
 GPHT = [sys.executable, "-m", "planner.cli"]
 
@@ -268,10 +272,7 @@ def test_a_dead_peer_is_like_one_out_of_range(tmp_path):
     assert_complete_once(out, 1)
 
 
-# It waits on its lossy links most of its minute: in the foreground lane, beside the
-# workers, not keeping one of them.
 @pytest.mark.long
-@pytest.mark.foreground
 @pytest.mark.timeout(420)
 def test_lossy_links_complete_and_count_every_measurement_once(tmp_path):
     """20% loss each way and 50 ms latency on every vehicle link (the stub's --loss and

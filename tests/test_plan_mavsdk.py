@@ -43,7 +43,9 @@ from planner.scenario import Scenario, field_of, homes, initial_plans, load
 from sim_stub.testing import REPO, StubProcess
 from vehicle_io.geodesy import GeoFrame
 
-pytestmark = pytest.mark.flight
+# Foreground: at speed-up 50 a late decision parts a flight from the sim, and among the
+# workers at nice 19, beside the foreground lane, the PX4 case once missed its bounds.
+pytestmark = [pytest.mark.flight, pytest.mark.foreground]
 
 SPEEDUP = 50  # both flights; legs of ~100 m still take ~0.2 s of wall time
 N_TRN = 20
