@@ -301,3 +301,38 @@ def test_lossy_links_complete_and_count_every_measurement_once(tmp_path):
     for ln in links:
         fields = dict(kv.split("=") for kv in ln.split() if "=" in kv)
         assert int(fields["dropped_rx"]) > 0 and int(fields["dropped_tx"]) > 0
+
+
+LATE_WINDOWS = """
+[scenario]
+name = "late-window"
+seed = 5
+agents = 1
+n_trn = 12
+[field]
+kind = "paper"
+[sharing]
+mode = "none"
+[vehicle]
+mission_window = 5
+"""
+
+
+@pytest.mark.timeout(240)
+def test_a_window_that_reaches_px4_after_it_finished_the_last_one_is_flown(tmp_path):
+    """PX4 holds in AUTO.LOITER when it finishes a mission. Through a slow link (150 ms
+    each way at speed-up 20: an upload's round trip is 6 s of flight) the vehicle flies
+    the last items of a small window before the top-up is in. The top-up went up and was
+    made current, the vehicle held on, and the planner waited for it to move, until
+    `gpht run` gave up (seen once in `make test`, on a stalled stub). Now the planner
+    starts the new mission, and the flight completes."""
+    cfg = tmp_path / "late.toml"
+    cfg.write_text(LATE_WINDOWS)
+    out = tmp_path / "run"
+    r = subprocess.run([*GPHT, "run", "--config", str(cfg), "--out", str(out), "--speedup", "20",
+                        "--personality", "px4", "--latency", "150", "--timeout", "150",
+                        "--rerun", "off", "--figures", "off"],
+                       capture_output=True, text=True, timeout=200)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert_complete_once(out, 1, n=12)
+    assert any(k == "fly-on" for k, _ in events(out / "agent-1.sqlite"))

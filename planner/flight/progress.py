@@ -84,6 +84,11 @@ class Progress:
             self.upload("next window")
             self.refilled_at = (len(self.uploads), None)
             return
+        if left and self.held_after_the_mission_before():
+            self.event("fly-on", f"the vehicle finished its last mission and holds at item "
+                                 f"{t.mission_seq} of the new one; flying it")
+            self.fly_on()
+            return
         if left:
             self.ahead_since = None
             return
@@ -101,13 +106,35 @@ class Progress:
                               f"{len(self.state.plan)} points unmeasured; flying back")
             at_end = complete or t.mission_seq >= waypoint_seq(v.autopilot, last.count - 1)
             self.upload("catch up")
-            if at_end:
-                # A finished mission stays finished (ArduPilot loiters in AUTO, PX4 holds
-                # in AUTO.LOITER): fly the new one from its first point.
+            if at_end:  # fly the new one from its first point
                 self.retry(lambda: v.set_current(first), done=lambda: False)
-                if t.mode == v.autopilot.mode_name("hold"):
-                    self.retry(v.start_mission, done=lambda: t.mode_role == "mission",
-                               unseen=True)
+                self.fly_on()
+
+    def fly_on(self) -> None:
+        """Fly the mission on board where a finished one left the vehicle holding. A
+        finished mission stays finished: ArduPilot loiters in AUTO and flies a new item
+        made current, PX4 holds in AUTO.LOITER until mission mode is set again."""
+        v = self.vehicle
+        assert v is not None
+        t = v.telemetry
+        if t.mode == v.autopilot.mode_name("hold"):
+            self.retry(v.start_mission, done=lambda: t.mode_role == "mission", unseen=True)
+
+    def held_after_the_mission_before(self) -> bool:
+        """Whether the vehicle holds because it finished the mission before the one on
+        board: its newest reached item was that mission's last. A top-up that reached it
+        only then (a slow link, a stalled simulator) was made current, but PX4 flies it
+        only once told to, and the planner waited for it to move. A hold the pilot chose
+        mid-mission is left alone."""
+        v = self.vehicle
+        assert v is not None
+        # By name: PX4's hold is its "guided" mode too (AUTO.LOITER), so no one role
+        if self.last_reached is None or v.telemetry.mode != v.autopilot.mode_name("hold"):
+            return False
+        seq, received = self.last_reached
+        then = self.upload_of(received)
+        return (then is not None and then is not self.uploads[-1]
+                and seq == waypoint_seq(v.autopilot, then.count - 1))
 
     def same_window(self, seq: int) -> bool:
         """Whether a refill now would upload the window the last refill did: no other
