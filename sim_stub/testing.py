@@ -2,12 +2,14 @@
 
 `StubProcess` starts `python -m sim_stub ...` on free loopback ports, waits for its
 readiness lines, and stops it by its pid (SIGTERM, then SIGKILL), returning its output.
+`Relay` stands between a client and one stub vehicle to stage link faults.
 """
 
 from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -31,6 +33,51 @@ def ctrl_c_able() -> None:
 def free_udp_base(n: int) -> int:
     """A base port with n consecutive free UDP ports on 127.0.0.1."""
     return free_udp_ports(n, consecutive=True)[0]
+
+
+class Relay:
+    """A UDP relay on 127.0.0.1 between one client and one stub vehicle (connect the
+    client to `port`): `silent` drops everything both ways, a subclass's `drop` drops
+    chosen datagrams from the vehicle, and `inject` sends one to the vehicle as if from
+    the client."""
+
+    def __init__(self, vehicle_port: int) -> None:
+        self.vehicle = ("127.0.0.1", vehicle_port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.1)
+        self.port = self.sock.getsockname()[1]
+        self.client: tuple[str, int] | None = None
+        self.silent = False
+        self.running = True
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def drop(self, data: bytes) -> bool:
+        """Whether to drop this datagram from the vehicle (none here)."""
+        return False
+
+    def _run(self) -> None:
+        while self.running:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (TimeoutError, OSError):
+                continue
+            if self.silent:
+                continue
+            if addr != self.vehicle:
+                self.client = addr
+                self.sock.sendto(data, self.vehicle)
+            elif self.client is not None and not self.drop(data):
+                self.sock.sendto(data, self.client)
+
+    def inject(self, data: bytes) -> None:
+        self.sock.sendto(data, self.vehicle)
+
+    def close(self) -> None:
+        self.running = False
+        self.thread.join(2)
+        self.sock.close()
 
 
 class StubProcess:

@@ -7,11 +7,9 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import sqlite3
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -21,7 +19,7 @@ import pytest
 from planner.cli.run import score
 from planner.flight.simulate import simulate
 from planner.scenario import load
-from sim_stub.testing import StubProcess, free_udp_base
+from sim_stub.testing import Relay, StubProcess, free_udp_base
 
 # Foreground: each flight waits out a fault (a silent link, a reboot, a dead peer, lossy
 # links) against the clock. Among the workers at nice 19, beside the foreground lane, a
@@ -50,46 +48,6 @@ def config(tmp_path: Path, agents: int = 1, mode: str = "none", n_trn: int = 20)
     p = tmp_path / "faults.toml"
     p.write_text(ONE.format(agents=agents, mode=mode, n_trn=n_trn))
     return p
-
-
-class Proxy:
-    """A UDP relay between one planner and one stub vehicle that can go silent (both
-    ways) and can inject datagrams towards the vehicle as if from the planner."""
-
-    def __init__(self, vehicle_port: int) -> None:
-        self.vehicle = ("127.0.0.1", vehicle_port)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.1)
-        self.port = self.sock.getsockname()[1]
-        self.planner: tuple[str, int] | None = None
-        self.silent = False
-        self.running = True
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
-
-    def _run(self) -> None:
-        while self.running:
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (TimeoutError, OSError):
-                continue
-            if self.silent:
-                continue
-            if addr == self.vehicle:
-                if self.planner:
-                    self.sock.sendto(data, self.planner)
-            else:
-                self.planner = addr
-                self.sock.sendto(data, self.vehicle)
-
-    def inject(self, data: bytes) -> None:
-        self.sock.sendto(data, self.vehicle)
-
-    def close(self) -> None:
-        self.running = False
-        self.thread.join(2)
-        self.sock.close()
 
 
 def own_measurements(db_path: Path, agent: int) -> list[int]:
@@ -185,13 +143,13 @@ def test_planner_killed_and_restarted_resumes_and_finishes(tmp_path):
 
 
 def fly_through_proxy(tmp_path: Path, after: int, fault, speedup: float) -> Path:
-    """Fly agent 1 of a one-vehicle scenario through a `Proxy` at `speedup`; once `after`
+    """Fly agent 1 of a one-vehicle scenario through a `Relay` at `speedup`; once `after`
     measurements are stored, call `fault(proxy)`; the planner must then finish with
     status 0."""
     cfg = config(tmp_path)
     out = tmp_path / "run"
     stub = StubProcess("--config", str(cfg), "--speedup", str(speedup), vehicles=1)
-    proxy = Proxy(stub.port)
+    proxy = Relay(stub.port)
     p = None
     try:
         p = start(plan_cmd(cfg, 1, proxy.port, out), tmp_path / "plan.log")
@@ -212,7 +170,7 @@ def fly_through_proxy(tmp_path: Path, after: int, fault, speedup: float) -> Path
 def test_link_silent_for_ten_seconds_then_back(tmp_path):
     during: list[int] = []
 
-    def outage(proxy: Proxy) -> None:
+    def outage(proxy: Relay) -> None:
         proxy.silent = True
         time.sleep(10)
         during.append(len(own_measurements(tmp_path / "run" / "agent-1.sqlite", 1)))
@@ -231,7 +189,7 @@ def test_link_silent_for_ten_seconds_then_back(tmp_path):
 def test_vehicle_reboot_mid_mission(tmp_path):
     from vehicle_io.mav import mavlink
 
-    def reboot(proxy: Proxy) -> None:
+    def reboot(proxy: Relay) -> None:
         mav = mavlink.MAVLink(None, srcSystem=250, srcComponent=191)
         # Armed, ArduPilot reboots only when forced: param6 = 20190226 (GCS_Common.cpp).
         msg = mav.command_long_encode(1, 1, mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0,

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -19,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from planner.scenario import load
-from sim_stub.testing import free_udp_base, leave_upload_open
+from sim_stub.testing import Relay, free_udp_base, leave_upload_open
 from vehicle_io.autopilot import ARDUPILOT, PX4
 from vehicle_io.client import Vehicle
 from vehicle_io.errors import (
@@ -280,47 +279,23 @@ def test_an_upload_a_killed_planner_left_open_gives_way_to_the_next(stub, geo, v
     assert v.holds_mission(items)
 
 
-class AckDropper:
-    """A UDP relay between a client and one stub vehicle that drops the vehicle's first
-    MISSION_ACK(ACCEPTED) and passes everything else."""
+class AckDropper(Relay):
+    """A relay that drops the vehicle's first MISSION_ACK(ACCEPTED)."""
 
     def __init__(self, vehicle_port: int) -> None:
-        self.vehicle = ("127.0.0.1", vehicle_port)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.1)
-        self.url = f"udpout:127.0.0.1:{self.sock.getsockname()[1]}"
-        self.client: tuple[str, int] | None = None
         self.dropped = 0
         self.parser = mavlink.MAVLink(None)
-        self.running = True
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
+        super().__init__(vehicle_port)
 
-    def _accepted(self, data: bytes) -> bool:
+    def drop(self, data: bytes) -> bool:
+        if self.dropped:
+            return False
         msgs = self.parser.parse_buffer(data) or []
-        return any(m.get_type() == "MISSION_ACK" and m.type == mavlink.MAV_MISSION_ACCEPTED
-                   for m in msgs)
-
-    def _run(self) -> None:
-        while self.running:
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (TimeoutError, OSError):
-                continue
-            if addr != self.vehicle:
-                self.client = addr
-                self.sock.sendto(data, self.vehicle)
-            elif self.client is not None:
-                if not self.dropped and self._accepted(data):
-                    self.dropped += 1
-                    continue
-                self.sock.sendto(data, self.client)
-
-    def close(self) -> None:
-        self.running = False
-        self.thread.join(2)
-        self.sock.close()
+        if any(m.get_type() == "MISSION_ACK" and m.type == mavlink.MAV_MISSION_ACCEPTED
+               for m in msgs):
+            self.dropped += 1
+            return True
+        return False
 
 
 @pytest.mark.timeout(60)
@@ -333,7 +308,7 @@ def test_a_lost_accept_is_unconfirmed_not_a_refusal(stub, geo, vehicle_factory):
     lossy link after five tries, each "rejected" for its lost ACK."""
     relay = AckDropper(stub.port)
     try:
-        v = vehicle_factory(relay.url, 1)
+        v = vehicle_factory(f"udpout:127.0.0.1:{relay.port}", 1)
         items = v.waypoint_mission(_points(geo, [(0.3, 0.2), (0.5, 0.4), (0.7, 0.3)]),
                                    acceptance_m=1.0)
         if stub.personality == "ardupilot":
